@@ -155,6 +155,35 @@ def test_inverted_points_stop_the_step_with_advice():
             st = integ.step(system, st)
 
 
+def test_newton_euler_starts_from_q_where_the_predictor_is_inverted():
+    # a free neo-Hookean box squeezed along x at 150 1/s: with dt = 0.01 the predictor q + dt v maps
+    # x - c to -0.5 (x - c), det F = -0.5 at every point (energy +inf, no gradient). Newton started
+    # from q finds the backward Euler step, where the energy's barrier keeps every point uninverted.
+    from smem_core.bench.stress import DEFAULT_LIMITS, Monitor
+
+    system = small_system()
+    q0, vol = system.q0, system.disc.volumes
+    c = (system.disc.points * vol[:, None]).sum(axis=0) / vol.sum()
+    v = np.zeros_like(q0)
+    v[:, 0] = -150.0 * (q0[:, 0] - c[0])
+    h = 0.01
+    assert np.linalg.det(system.elastic.deformation_gradients((q0 + h * v).reshape(-1))).max() < 0
+    integ = make_stage("integrator", {"type": "newton_euler", "dt": h})
+    integ.setup(system, 1)
+    state = State(q=q0.copy(), v=v, t=0.0, step=0)
+    monitor = Monitor(system, state, False, DEFAULT_LIMITS)  # the stress suite's per-step checks
+    new = integ.step(system, state)
+    assert monitor.check(state, new, h) is None  # finite, det F > 0, energy finite and not gained
+    assert 0 < monitor.min_det < 1  # compressed, not inverted
+    assert np.isfinite(system.energies(new.q.reshape(-1), new.v.reshape(-1))["total"])
+    info = integ.info(system)
+    assert info["predictor_fallbacks"] == 1 and info["last_predictor_fallback"]
+    # where q is inverted too there is no valid start: the step's error says so
+    mirrored = State(q=2 * c - q0, v=np.zeros_like(q0), t=0.0, step=0)
+    with pytest.raises(StepError, match=r"step 1: backward Euler: both the predictor .* outside the material"):
+        integ.step(system, mirrored)
+
+
 # ---------------------------------------------------------------------- linear algebra
 def _spd(n, rng, density=1.0):
     A = sp.random(n, n, density=density, random_state=np.random.RandomState(0)) if density < 1 else \

@@ -8,7 +8,9 @@
   (:class:`~smem_core.linalg.LaggedSolver`).
 - ``newton_euler``: backward Euler as the minimisation of
   ``1/(2 h^2) |q+ - q - h v|_M^2 + V(q+)``, Newton's method on PSD-projected
-  Hessians with a backtracking line search, to a relative tolerance.
+  Hessians with a backtracking line search, to a relative tolerance. Newton starts
+  at the predictor ``q + h v``; where that inverts points (the energy is +inf or not
+  finite there) it starts at ``q`` instead (counted in ``predictor_fallbacks``).
 - ``quasi_static``: equilibrium ``min V(q)`` with the loads applied in
   ``steps`` increments, each solved by the same Newton iteration.
 
@@ -281,6 +283,20 @@ class NewtonEuler(Integrator):
             return inert + pot, float(np.linalg.norm(inert[fd]) + np.linalg.norm(pot[fd])
                                       + np.linalg.norm(system.external_force()[fd]))
 
+        fallback = not _valid_start(system, x)
+        if fallback:
+            # the predictor q + dt v inverts points (energy +inf there): start from the previous
+            # positions, which the last step left valid, the prescribed DOFs where they go
+            x = q.copy()
+            if cd.size:
+                x[cd] = Qc.reshape(-1)
+            if not _valid_start(system, x):
+                raise StepError(k1, "backward Euler: both the predictor q + dt v and the previous positions q "
+                                "(with the prescribed points moved) are outside the material's domain "
+                                "(det F <= 0 or a non-finite energy): no valid start for Newton", _INVERTED)
+        totals = _totals(ws)
+        totals["predictor_fallbacks"] = totals.get("predictor_fallbacks", 0) + int(fallback)
+        totals["last_predictor_fallback"] = fallback
         x, info = _newton(system, x, fd, objective, gradient, lambda y, p: system.matrix_free(y, ih2, 1.0, p),
                           tol=float(self.config["tolerance"]), max_iter=int(self.config["max_iterations"]), step=k1,
                           what="backward Euler", project_fallback=project,
@@ -291,8 +307,21 @@ class NewtonEuler(Integrator):
         return State(q=x.reshape(-1, 3), v=v1.reshape(-1, 3), t=t1, step=k1)
 
 
+def _valid_start(system, x: np.ndarray) -> bool:
+    """Whether Newton can start at x: finite, every point in its material's domain with a finite psi and P."""
+    if not np.all(np.isfinite(x)):
+        return False
+    r = system.elastic.evaluate(x, 1)  # kept: the iteration's first gradient reuses it
+    return bool(r.valid.all() and np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P)))
+
+
+def _totals(ws: dict) -> dict:
+    """The run's counters in the workspace (what :meth:`Integrator.info` reports)."""
+    return ws.setdefault("info", {"newton_iterations": 0, "factorizations": 0})
+
+
 def _record(ws: dict, info: dict) -> None:
-    total = ws.setdefault("info", {"newton_iterations": 0, "factorizations": 0})
+    total = _totals(ws)
     total["newton_iterations"] += info["iterations"]
     total["factorizations"] += info["factorizations"]
     total["last_iterations"] = info["iterations"]
