@@ -227,6 +227,69 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_profile(args) -> int:
+    # thread limits go into the environment before numpy, BLAS or taichi load
+    from .bench.environment import limit_threads
+
+    limit_threads(1)
+    from .bench import profile
+    from .scene import load_scene
+
+    load_scene(args.scene)  # a missing or bad scene is an error here, not a failed profile
+    if args.steps < 1 or args.skip_steps < 1:
+        raise SmemError("--steps and --skip-steps need at least 1 step")
+    result = profile.run_profile([args.scene], args.out, steps=args.steps, skip_steps=args.skip_steps,
+                                 with_cprofile=args.out is not None, qp=not args.no_qp, write=False)
+    rec, skips = result["profiles"][0], result["skips"][0]
+    for r, what in ((rec, "the stage profile"), (skips, "the skip report")):
+        if r.get("error"):
+            raise SmemError(f"{args.scene}: {what} failed: {r['error']}")
+    if args.out is not None:
+        profile.write_results(result, args.out)
+    if args.json:
+        result["profiles"] = [{k: v for k, v in p.items() if k != "cprofile_top"} for p in result["profiles"]]
+        print(json.dumps(result, indent=1, default=profile._json_default))
+        return 0
+    _print_profile(rec, skips)
+    if args.out is not None:
+        print(f"files: {', '.join(sorted(f.name for f in Path(args.out).iterdir()))} in {args.out}")
+    return 0
+
+
+def _print_profile(rec: dict, skips: dict) -> None:
+    """The stage breakdown of a step and the skip report of one scene, as text."""
+    from .bench.profile import _fmt_s, _skip_cells
+
+    print(f"{rec['scene']}")
+    if "stages" not in rec:
+        print(f"  {rec.get('note', 'no step profile')}")
+    else:
+        n = max(rec["steps"], 1)
+        later = rec["later_steps_s"]
+        print(f"  {rec['dofs']} DOFs ({rec['free_dofs']} free), {rec['quadrature_points']} points, "
+              f"{rec['integrator']}, {'+'.join(rec['materials'])}")
+        print(f"  step: {1e3 * rec['step_measured_s']['total'] / n:.3g} ms measured, stages "
+              f"{1e3 * rec['stages_sum_s'] / n:.3g} ms (mean of {rec['steps']}); first step "
+              f"{1e3 * (rec['first_step_s'] or 0):.3g} ms"
+              + (f", later {1e3 * later['mean']:.3g} ms" if later["count"] else ""))
+        # the steady state (the steps after the first) where there is one, as results.md
+        ms, frac = ("later_ms_per_step", "later_fraction") if later["count"] else ("ms_per_step", "fraction")
+        print(f"  {'stage':<20} {'ms/step':>9} {'share':>7} {'calls/step':>11}")
+        for name, v in rec["stages"].items():
+            share = "" if v.get(frac) is None else f"{100 * v[frac]:.1f} %"
+            print(f"  {name:<20} {v[ms]:>9.3g} {share:>7} {v['calls_per_step']:>11.3g}")
+        if rec["per_frame"]:
+            print("  per frame: " + ", ".join(f"{k} {v['ms_per_frame']:.3g} ms"
+                                              for k, v in sorted(rec["per_frame"].items())))
+        print("  setup: " + ", ".join(f"{k} {_fmt_s(v)}" for k, v in rec["setup_s"].items()))
+    print("skip report (with the skip / without it / saved):")
+    for it in skips["items"]:
+        _scene, name, applies, w, wo, saved, notes = _skip_cells(skips["scene"], it)
+        print(f"  {name:<26} applies: {applies:<3} {w or '-'} / {wo or '-'} / {saved or '-'}")
+        if notes:
+            print(f"      {notes}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="smem", description="Shape Matching Element Method: NURBS models as elastic solids.")
     parser.add_argument("--version", action="version", version=f"smem {__version__}")
@@ -272,6 +335,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("profile", help="profile a few steps of a scene by stage, and measure what each skip saves")
+    p.add_argument("scene", help="scene JSON file")
+    p.add_argument("--out", help="write results.json, results.md and the cProfile listing to this folder")
+    p.add_argument("--steps", type=int, default=5, help="profiled steps (default 5)")
+    p.add_argument("--skip-steps", type=int, default=10, help="steps per variant of the skip measurements (default 10)")
+    p.add_argument("--no-qp", action="store_true", help="skip the QP-weights preprocessing of the skip report")
+    p.add_argument("--json", action="store_true", help="print the profile and the skip report as one JSON object")
+    p.set_defaults(func=_cmd_profile)
     return parser
 
 

@@ -109,3 +109,42 @@ def test_run_profile_writes_json_markdown_and_the_cprofile_listing(tmp_path):
     md = (tmp_path / "results.md").read_text()
     assert "## Skip report" in md and "| tiny_neohookean | preprocessing_cache | yes |" in md
     assert result["skips"][0]["items"][0]["second_cached"] is True
+
+
+def test_the_profile_command_prints_the_stages_and_the_skips_and_writes_the_files(tmp_path, capsys):
+    from smem_core.cli import main
+
+    scene = tmp_path / "tiny.json"
+    scene.write_text(json.dumps(block()))
+    out = tmp_path / "out"
+    code = main(["profile", str(scene), "--steps", "2", "--skip-steps", "2", "--no-qp", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0
+    for name in ("kinematics", "material", "gradient_assembly", "solve", "integrator_other",
+                 "preprocessing_cache", "lagged_factorisation", "material_evaluation_reuse"):
+        assert name in text, name
+    data = json.loads((out / "results.json").read_text())
+    rec = data["profiles"][0]
+    assert rec["scene"] == "tiny_neohookean" and rec["steps"] == 2 and data["skip_steps"] == 2
+    # exclusive times: the stages' shares of the profiled steps (and of the steps after the first) add up to 1
+    assert sum(v["fraction"] for v in rec["stages"].values()) == pytest.approx(1.0, rel=1e-9)
+    assert sum(v["later_fraction"] for v in rec["stages"].values()) == pytest.approx(1.0, rel=1e-9)
+    assert "## Skip report" in (out / "results.md").read_text() and (out / rec["cprofile_file"]).exists()
+    code = main(["profile", str(scene), "--steps", "2", "--skip-steps", "2", "--no-qp", "--json"])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0 and set(data["profiles"][0]["stages"]) >= {"material", "solve", "integrator_other"}
+    assert {i["item"] for i in data["skips"][0]["items"]} >= {"preprocessing_cache", "lagged_factorisation"}
+
+
+def test_the_profile_command_exits_2_on_a_missing_or_bad_scene(tmp_path, capsys):
+    from smem_core.cli import main
+
+    code = main(["profile", str(tmp_path / "missing.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "missing.json" in err and "not found" in err and "Traceback" not in err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**block(), "materials": [{"type": "neohookean", "youngs_modulus": -1.0}]}))
+    code = main(["profile", str(bad), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and "bad.json" in err and "$.materials[0].youngs_modulus" in err
+    assert not (tmp_path / "out").exists()
