@@ -241,15 +241,16 @@ def build_from_parts(
         wfield, weights = wscheme.prepare(rest, quad.points, gradients=bool(weight_gradients))
     with _timed(timings, "origins"):
         assignment = ostrat.assign(rest, weights, quad.points, quad.volumes)
-    if fit not in ("per_part", "shared"):
-        raise SmemError(f"kinematics.fit: {fit!r} is not one of 'per_part', 'shared'")
+    if fit not in ("per_part", "shared", "shared_local"):
+        raise SmemError(f"kinematics.fit: {fit!r} is not one of 'per_part', 'shared', 'shared_local'")
     fit_kind = fit
     with _timed(timings, "fit"):
-        if fit_kind == "shared":
+        if fit_kind in ("shared", "shared_local"):
             from .kinematics.shared_fit import build_shared_fit
 
             fit, shared_report = build_shared_fit(model.parts, samples, assignment.part_origin, int(order),
-                                                  offsets=model.offsets(), lengths=rest.lengths)
+                                                  offsets=model.offsets(), lengths=rest.lengths,
+                                                  local=fit_kind == "shared_local")
         else:
             fit = build_fit(model.parts, samples, assignment.part_origin, int(order), offsets=model.offsets(),
                             lengths=rest.lengths)

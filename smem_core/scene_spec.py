@@ -82,8 +82,9 @@ SECTIONS: dict[str, dict[str, Param]] = {
         "order": Param("integer", "polynomial order of each part's fit (1 linear, 2 quadratic)", default=2, choices=(1, 2)),
         "fit": Param(
             "string", "per_part: one polynomial per part (the paper); shared: one per origin, fitted to all its "
-            "parts (reproduces quadratic motions of a cell; docs/convergence.md)",
-            default="per_part", choices=("per_part", "shared"),
+            "parts (reproduces quadratic motions of a cell; docs/convergence.md); shared_local: shared plus "
+            "each part's own fit of what the shared polynomial leaves at its samples (lets a section warp)",
+            default="per_part", choices=("per_part", "shared", "shared_local"),
         ),
         "weight_gradients": Param(
             "boolean",

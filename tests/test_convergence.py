@@ -83,8 +83,11 @@ def _quadratic_motion(km):
     return q, u
 
 
-def test_shared_fits_reproduce_quadratic_displacements():
-    km = _convergent(2)
+@pytest.mark.parametrize("local", [False, True])
+def test_shared_fits_reproduce_quadratic_displacements(local):
+    # exact: the shared polynomial of a slab is determined by its four faces, and the local
+    # corrections fit a residual that is zero for a quadratic motion
+    km = refit(_convergent(2), "shared", local=local)
     q, u = _quadratic_motion(km)
     X = km.quadrature_points
     np.testing.assert_allclose(km.deform(q), X + u(X), atol=1e-12)
@@ -117,14 +120,14 @@ def test_aligned_quadrature_without_alignment_is_the_raycast_rule_and_integrates
     assert fine.total_volume == pytest.approx(4.0 / 3.0 * np.pi, rel=2e-3)
 
 
-def _scene_tip_error(slabs: int) -> float:
+def _scene_tip_error(slabs: int, fit: str = "shared") -> float:
     """Static tip deflection error of the convergent formulation selected through a scene."""
     from smem_core.scene import load_scene
     from smem_core.simulation import build_system
 
     scene = load_scene({
         "geometry": {"type": "slab_beam", "slabs": slabs, "degree": 2},
-        "kinematics": {"order": 2, "fit": "shared", "origins": {"type": "box_cells"}, "weights": WEIGHTS},
+        "kinematics": {"order": 2, "fit": fit, "origins": {"type": "box_cells"}, "weights": WEIGHTS},
         "quadrature": {"type": "raycast_aligned"},
         "materials": [{"type": "linear", "youngs_modulus": 1e8, "poisson_ratio": 0.3, "density": 1000.0}],
         "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
@@ -148,3 +151,45 @@ def test_the_convergent_formulation_is_selectable_from_a_scene():
     # from the stiff side, decreasing, within 5 % at 34 parts (3-D reference 14.722 mm, DESIGN.md 8)
     e4, e8 = _scene_tip_error(4), _scene_tip_error(8)
     assert e4 < e8 < 0 and abs(e8) < 0.05
+
+
+def test_local_corrections_converge_faster_through_a_scene():
+    # kinematics.fit = shared_local adds each part's own fit of what the shared quadratic leaves:
+    # stiff side, decreasing, and closer to the reference than shared alone (measured -7.3 / -2.2 %
+    # at 4 / 8 slabs against -10.2 / -3.9 %; benchmarks/results/cantilever_accuracy)
+    e4, e8 = _scene_tip_error(4, "shared_local"), _scene_tip_error(8, "shared_local")
+    assert e4 < e8 < 0 and abs(e8) < 0.03
+    assert abs(e8) < abs(_scene_tip_error(8, "shared"))
+
+
+def _twist_energy_ratio(fit: str, slabs: int = 8) -> float:
+    """Strain energy of a small static end twist over Saint-Venant's G J theta^2 / (2 L)."""
+    import json
+
+    from smem_core.bench.mechanics import Mechanics
+    from smem_core.bench.references import Cantilever
+    from smem_core.pipeline import build
+    from smem_core.scene import load_scene
+
+    data = json.loads((ROOT / "scenes" / "twist.json").read_text())
+    data["geometry"]["slabs"] = slabs
+    data["kinematics"] = {"order": 2, "fit": fit, "origins": {"type": "box_cells"}, "weights": WEIGHTS}
+    data["quadrature"] = {"type": "raycast_aligned", "grid": [2, 2], "transverse_points": 4, "points_per_interval": 8}
+    data["coupling"] = {"error": "own"}
+    data["materials"] = [{"type": "linear", "youngs_modulus": 1e8, "poisson_ratio": 0.3, "density": 1000.0}]
+    data["boundary_conditions"][1].update(angular_velocity=0.01, total_angle=None)
+    data.update(integrator={"type": "quasi_static"}, steps=1, output=[])
+    scene = load_scene(data)
+    energy = Mechanics(scene, build(scene)).values("twist_energy")["twist_energy"]
+    return energy / Cantilever.from_scene(scene.data).torsion_energy(0.01)
+
+
+def test_shared_fits_lock_torsion_and_local_corrections_release_it():
+    # one quadratic across a square section cannot warp (the lowest warping mode of a square,
+    # y z (y^2 - z^2), is quartic), so the shared fit's twist energy is the unwarped section's:
+    # G I_p theta^2 / (2 L), I_p / J = (a^4 / 6) / (0.1406 a^4) = 1.186 (Saint-Venant)
+    locked = _twist_energy_ratio("shared")
+    assert locked == pytest.approx(1.0 / 6.0 / 0.140577, rel=0.02)
+    # the parts' own corrections give the warping back: within 4 % of Saint-Venant at 34 parts
+    # (restrained ends add about 0.3 %; measured +2.3 % against the P2 peer)
+    assert 1.0 < _twist_energy_ratio("shared_local") < 1.04

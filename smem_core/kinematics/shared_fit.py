@@ -20,6 +20,18 @@ a volume (the four faces of a slab, a closed surface) determines a quadratic
 uniquely, so every quadratic displacement is reproduced exactly by the blend (the
 weights are a partition of unity), and so is every affine one by any set.
 
+With ``local=True`` (``kinematics.fit: "shared_local"``) each part ``q`` of origin ``o`` adds its
+own least-squares fit of what the shared polynomial leaves at its samples::
+
+    P_q(X) = P_o(X) + M(xi_q) d_q,   d_q = argmin sum_{s in q} a_s |M(xi_q(X_s)) d - (b_s - P_o(X_s))|^2
+
+(minimum norm where the part's samples leave a direction undetermined, e.g. across a planar
+part). The residual vanishes for every quadratic motion, so the reproduction above still holds,
+while a cell's faces can now move apart from one quadratic: a square section twisted by one
+shared quadratic cannot warp (its lowest warping mode, ``y z (y^2 - z^2)``, is quartic) and stores
+the unwarped section's torsion energy, 19 % too much; with the local fits it converges
+(docs/convergence.md).
+
 The result is a :class:`~smem_core.kinematics.fitting.Fit` with the usual layout
 (rows ``p * nm + j`` for part ``p``, ``P * nm + o`` for ``t_o``): each part's rows hold its
 origin's coefficients rescaled to the part's local coordinates ``xi_p = (X - Xbar_o) / l_p``
@@ -56,6 +68,19 @@ def _pinv_fit(phi: np.ndarray, a: np.ndarray, tol: float) -> tuple[np.ndarray, f
     return L, float(s[keep].min() / s[0]), int(np.count_nonzero(~keep))
 
 
+def _local_residual_map(smp: Samples, blocks, center, lo: float, lq: float, order: int, tol: float):
+    """The part's own least-squares fit of what its origin's shared polynomial leaves at its samples.
+
+    Returns ``Lq`` (nm, m): monomials ``M((X - Xbar_o) / l_q)`` fitted to the part's m samples (weighted,
+    minimum norm where the part's samples do not determine a direction), and ``R = Lq @ phi_o`` (nm, 1 + nm)
+    that subtracts the shared polynomial's values (``phi_o``: its constant and monomials at the samples).
+    """
+    xq = (smp.points - center) / lq
+    Lq, _, _ = _pinv_fit(monomials(xq, order), smp.weights, tol)
+    phi_o = np.concatenate([np.ones((smp.points.shape[0], 1)), monomials((smp.points - center) / lo, order)], axis=1)
+    return Lq, Lq @ phi_o
+
+
 def build_shared_fit(
     parts,
     samples: list[Samples],
@@ -65,10 +90,12 @@ def build_shared_fit(
     offsets: np.ndarray | None = None,
     lengths: np.ndarray | None = None,
     rank_tolerance: float = RANK_TOLERANCE,
+    local: bool = False,
 ) -> tuple[Fit, dict]:
     """One joint least-squares polynomial per origin (see the module docs).
 
-    Same arguments as :func:`~smem_core.kinematics.fitting.build_fit`. Returns the fit and a
+    Same arguments as :func:`~smem_core.kinematics.fitting.build_fit`; ``local`` adds each part's
+    fit of the shared polynomial's residual (see the module docs). Returns the fit and a
     report: per-origin rank ratio and dropped directions. Raises :class:`SmemError` when an
     origin's samples cannot determine even its affine fit (all its parts' samples on a line).
     """
@@ -123,12 +150,23 @@ def build_shared_fit(
                 rows.append(q * nm + j)
                 cols.append(offsets[p] + blk.col[sel])
                 vals.append(blk.data[sel] * scale[j])
+            if local:
+                Lq, R = _local_residual_map(samples[q], blocks, centers[o], lo, ell[q], order, rank_tolerance)
+                own = (sp.csr_matrix(Lq) @ samples[q].basis).tocoo()
+                rows.append(q * nm + own.row)
+                cols.append(offsets[q] + own.col)
+                vals.append(own.data)
+                for p, blk in blocks:
+                    c = (sp.csr_matrix(R) @ blk.tocsr()).tocoo()
+                    rows.append(q * nm + c.row)
+                    cols.append(offsets[p] + c.col)
+                    vals.append(-c.data)
     Pi = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                        shape=(P * nm + O, N)).tocsr()
     Pi.sum_duplicates()
     cond = np.repeat(ratios[part_origin][:, None], int(order), axis=1)
     fit = Fit(Pi=Pi, order=int(order), part_origin=part_origin, centers=centers, lengths=ell, conditioning=cond)
-    report = {"fit": "shared", "origins": O, "worst_rank_ratio": float(ratios.min()) if O else 1.0,
+    report = {"fit": "shared_local" if local else "shared", "origins": O, "worst_rank_ratio": float(ratios.min()) if O else 1.0,
               "dropped_directions": int(dropped.sum()),
               "origins_with_dropped_directions": int(np.count_nonzero(dropped))}
     return fit, report
