@@ -152,6 +152,27 @@ def test_reduced_matrices_match_the_full_hessian():
     np.testing.assert_allclose(s.apply_full(q, x, 2.0, 1e-3), full, atol=1e-12 * np.abs(full).max())
 
 
+@pytest.mark.parametrize("block_limit", [10 ** 6, 0])
+def test_sparse_reduced_stiffness_equals_the_dense_one(monkeypatch, block_limit):
+    # the sparse path (systems above DENSE_LIMIT) assembles the same matrix: through the stencil
+    # assembler's pair blocks, or (block_limit 0) the general block-sparse product
+    import smem_core.dynamics.assembly as assembly
+    import smem_core.dynamics.system as system_module
+
+    pin = {"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}
+    material = {"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3}
+    s = small_system(material, conditions=[pin])
+    q = (s.q0 + 0.005 * s.length * np.random.default_rng(4).standard_normal(s.q0.shape)).reshape(-1)
+    K = s.stiffness_free(q)
+    assert isinstance(K, np.ndarray)
+    monkeypatch.setattr(system_module, "DENSE_LIMIT", 0)
+    monkeypatch.setattr(assembly, "SPARSE_DENSE_BLOCK_LIMIT", block_limit)
+    s2 = small_system(material, conditions=[pin])
+    Ks = s2.stiffness_free(q)
+    assert sp.issparse(Ks)
+    np.testing.assert_allclose(Ks.toarray(), K, atol=1e-12 * np.abs(K).max())
+
+
 def test_gravity_is_the_weight_and_tractions_and_point_forces_sum_to_their_totals():
     disc = small_discretisation()
     g = np.array([0.5, -9.8, 1.0])

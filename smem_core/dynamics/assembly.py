@@ -24,6 +24,10 @@ import numpy as np
 import scipy.sparse as sp
 
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+#: largest number of free control points n for which the sparse path sums each (n, n) pair block
+#: densely (:meth:`StencilAssembler.assemble_sparse`, 8 n^2 bytes per block); above it the
+#: elastic energy's general block-sparse product is used
+SPARSE_DENSE_BLOCK_LIMIT = 6000
 
 
 class StencilAssembler:
@@ -68,13 +72,8 @@ class StencilAssembler:
     def n_groups(self) -> int:
         return len(self.groups)
 
-    def assemble(self, A: np.ndarray) -> np.ndarray:
-        """(3n, 3n) dense ``sum_k G_k^T A_k G_k`` over the free control points' DOFs (interleaved x, y, z).
-
-        A: (k, 9, 9) per-point tangents already multiplied by the volumes
-        (``A[k, 3c + d, 3e + f]``).
-        """
-        n = self.n
+    def _pair_values(self, A: np.ndarray) -> np.ndarray:
+        """(6, sum_g s_g^2) the groups' blocks ``K^{ce}`` for the six pairs ``c <= e`` (see the module docs)."""
         A5 = np.asarray(A, dtype=float).reshape(-1, 3, 3, 3, 3)
         ci = np.array([c for c, _ in _PAIRS])
         ei = np.array([e for _, e in _PAIRS])
@@ -86,7 +85,41 @@ class StencilAssembler:
             T = T.reshape(m, 6, 3, s).transpose(0, 2, 1, 3).reshape(3 * m, 6 * s)
             Kg = g.reshape(3 * m, s).T @ T                     # (s, 6 s): [j, (p, l)]
             pieces.append(Kg.reshape(s, 6, s).transpose(1, 0, 2).reshape(6, s * s))
-        vals = np.concatenate(pieces, axis=1) if pieces else np.zeros((6, 0))
+        return np.concatenate(pieces, axis=1) if pieces else np.zeros((6, 0))
+
+    def assemble_sparse(self, A: np.ndarray) -> sp.csr_matrix:
+        """The same matrix as :meth:`assemble` in CSR form, (3n, 3n).
+
+        Each pair's (n, n) block is summed densely (n^2 values at a time, not (3n)^2) and only its
+        non-zeros are kept, so this is the sparse path's assembly for systems too large to hold
+        densely but whose control points fit ``n^2`` doubles (see :data:`SPARSE_DENSE_BLOCK_LIMIT`).
+        """
+        n = self.n
+        vals = self._pair_values(A)
+        rows, cols, data = [], [], []
+        for p, (c, e) in enumerate(_PAIRS):
+            block = np.bincount(self._targets, weights=vals[p], minlength=n * n)
+            nz = np.flatnonzero(block)
+            i, j = np.divmod(nz, n)
+            rows.append(3 * i + c)
+            cols.append(3 * j + e)
+            data.append(block[nz])
+            if c != e:
+                rows.append(3 * j + e)
+                cols.append(3 * i + c)
+                data.append(block[nz])
+        K = sp.coo_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(3 * n, 3 * n))
+        return K.tocsr()
+
+    def assemble(self, A: np.ndarray) -> np.ndarray:
+        """(3n, 3n) dense ``sum_k G_k^T A_k G_k`` over the free control points' DOFs (interleaved x, y, z).
+
+        A: (k, 9, 9) per-point tangents already multiplied by the volumes
+        (``A[k, 3c + d, 3e + f]``).
+        """
+        n = self.n
+        vals = self._pair_values(A)
         blocks = [np.bincount(self._targets, weights=vals[p], minlength=n * n).reshape(n, n) for p in range(6)]
         K = np.empty((n, 3, n, 3))
         for p, (c, e) in enumerate(_PAIRS):

@@ -172,6 +172,19 @@ class ElasticTerm(Energy):
                                          [(m, idx) for m, idx in self.assignments])
         return self._sparse.hessian(np.asarray(q, dtype=float), project)
 
+    def sparse_free_hessian(self, q: np.ndarray, free: np.ndarray, project: bool = False) -> sp.csr_matrix:
+        """(3n, 3n) CSR Hessian over the DOFs of the control points ``free``: the stencil assembler's
+        blocks when n is at most :data:`~smem_core.dynamics.assembly.SPARSE_DENSE_BLOCK_LIMIT` (its
+        scalar-gradient products are 9 times cheaper than the general block-sparse product), else
+        :meth:`sparse_hessian` restricted."""
+        from .assembly import SPARSE_DENSE_BLOCK_LIMIT
+
+        free = np.asarray(free, dtype=np.int64)
+        if free.size <= SPARSE_DENSE_BLOCK_LIMIT:
+            return self.assembler(free).assemble_sparse(self.tangents(q, project))
+        fd = (3 * free[:, None] + np.arange(3)).reshape(-1)
+        return sp.csr_matrix(self.sparse_hessian(q, project)[fd][:, fd])
+
     def hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
         from ..linalg import DENSE_LIMIT
 

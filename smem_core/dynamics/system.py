@@ -353,8 +353,7 @@ class MechanicalSystem:
             K = self.elastic.dense_hessian(q, self.free, project)
             _add_kron(K, self._scalar_free("E_gamma"), 2.0)
         else:
-            fd = self.free_dofs
-            K = sp.csr_matrix(self.elastic.sparse_hessian(q, project)[fd][:, fd]
+            K = sp.csr_matrix(self.elastic.sparse_free_hessian(q, self.free, project)
                               + kron3(self._scalar_free("E_gamma")) * 2.0)
         if constant:
             self._cache[key] = K
