@@ -125,6 +125,19 @@ def test_pareto_front_on_hand_made_points():
     assert front.tolist() == [True, True, False, True, True, False, False, True]
 
 
+def test_plot_where_selects_rows_by_sweep_value_and_keeps_peers():
+    from smem_core.bench.report import selected
+
+    a = {"kind": "smem", "point": {"quadrature": {"type": "q", "n": 4}}, "settings": {"fit": "shared"}}
+    b = {"kind": "smem", "point": {"quadrature": {"type": "q", "n": 6}}, "settings": {"fit": "shared"}}
+    c = {"kind": "smem", "point": {}, "settings": {"fit": "per_part"}}  # no quadrature.n: None
+    peer = {"kind": "peer"}
+    where = {"quadrature.n": [4, None]}
+    assert [selected(r, where) for r in (a, b, c, peer)] == [True, False, True, True]
+    assert [selected(r, {"fit": ["per_part"]}) for r in (a, b, c)] == [False, False, True]
+    assert selected(b, None) and selected(b, {})
+
+
 def test_pareto_front_with_ties_in_one_coordinate():
     # same time, different errors: only the lower error survives; same error, different times likewise
     assert pareto_front([1.0, 1.0, 2.0], [2.0, 1.0, 1.0]).tolist() == [False, True, False]

@@ -3,7 +3,7 @@
 A result row is a dict (see :mod:`smem_core.bench.harness`); nested keys are
 addressed with dots (``"seconds.total"``, ``"errors.volume"``). Plots put one
 row key against another on log-log axes, one marker per series (a sweep path
-or the FEM peers) and mark the Pareto front: the rows that no other row beats
+or the FEM peers), optionally only the rows a ``where`` selects, and mark the Pareto front: the rows that no other row beats
 in both coordinates (lower is better on both axes).
 """
 from __future__ import annotations
@@ -38,11 +38,22 @@ def pareto_front(x, y) -> np.ndarray:
 # ---------------------------------------------------------------------- row access
 def get(row: dict, key: str, default: Any = None) -> Any:
     """``row["a"]["b"]`` for ``"a.b"``; sweep paths (which contain dots) are looked up in ``row["point"]``,
-    then in ``row["settings"]`` (the value the configuration had where its point did not set it)."""
-    if key in row.get("point", {}):
-        return row["point"][key]
-    if key in row.get("settings", {}):
-        return row["settings"][key]
+    then in ``row["settings"]`` (the value the configuration had where its point did not set it),
+    descending into a swept object (``"quadrature.grid"`` inside a swept ``"quadrature"``)."""
+    for where in ("point", "settings"):
+        values = row.get(where, {})
+        if key in values:
+            return values[key]
+        parts = key.split(".")
+        for n in range(len(parts) - 1, 0, -1):  # a swept object: "quadrature" for "quadrature.grid"
+            head = ".".join(parts[:n])
+            if head in values:
+                cur = values[head]
+                for part in parts[n:]:
+                    if not isinstance(cur, dict) or part not in cur:
+                        return default
+                    cur = cur[part]
+                return cur
     cur: Any = row
     for part in key.split("."):
         if isinstance(cur, dict) and part in cur:
@@ -241,6 +252,19 @@ def _series_name(row: dict, series) -> str:
     return " ".join(f"{p.split('.')[-1]}={_short_value(get(row, p))}" for p in paths)
 
 
+def selected(row: dict, where: dict | None) -> bool:
+    """Whether a row passes a plot's ``where``: for every ``path: [values]`` its value (sweep point,
+    then settings, then the row's own keys; None where it has none) is one of the values (as JSON).
+    Peer rows always pass."""
+    if not where or row.get("kind") == "peer":
+        return True
+    for path, allowed in where.items():
+        value = json.dumps(get(row, path), sort_keys=True)
+        if value not in {json.dumps(a, sort_keys=True) for a in allowed}:
+            return False
+    return True
+
+
 def plot(path: Path, rows: list[dict], spec: dict) -> bool:
     """One plot (see the module docstring); False when no row has both coordinates."""
     import matplotlib
@@ -251,7 +275,8 @@ def plot(path: Path, rows: list[dict], spec: dict) -> bool:
     xkey = spec["x"]
     ykeys = spec["y"] if isinstance(spec["y"], list) else [spec["y"]]
     series = spec.get("series")
-    use = [r for r in rows if r.get("status") == "ok" and (spec.get("peers", True) or r.get("kind") != "peer")]
+    use = [r for r in rows if r.get("status") == "ok" and (spec.get("peers", True) or r.get("kind") != "peer")
+           and selected(r, spec.get("where"))]
     fig, ax = plt.subplots(figsize=(7.0, 5.0), dpi=110)
     drawn = False
     for yi, ykey in enumerate(ykeys):

@@ -83,6 +83,7 @@ _PLOT_SCHEMA = {
         "lines": {"type": "boolean"},
         "xlabel": {"type": "string"},
         "ylabel": {"type": "string"},
+        "where": {"type": "object", "additionalProperties": {"type": "array"}},
     },
     "required": ["x", "y"],
 }
