@@ -107,7 +107,7 @@ class LinearlyImplicitEuler(Integrator):
             raise StepError(k1, f"the step's matrix M + dt^2 K cannot be factored: {exc}",
                             "reduce dt, or check that every part has mass (density > 0) and that the "
                             "material is not inverted") from None
-        v1 = np.empty(n)
+        v1 = np.zeros(n)
         v1[fd] = x
         q1 = q + h * v1
         if cd.size:
