@@ -337,6 +337,26 @@ SMALL_MODELS = {
 _SMALL_CACHE: dict = {}
 
 
+def quadratic_displacement(X: np.ndarray) -> np.ndarray:
+    """A fixed quadratic displacement field u(X) (k, 3) of positions X (k, 3) [length], small (1e-2 scale):
+    every monomial of degree <= 2 appears in some component, for reproduction tests."""
+    x, y, z = np.asarray(X, dtype=float).T
+    return 1e-2 * np.stack([0.3 * x * y - 0.2 * z * z + 0.1 * x, x * x + 0.5 * y * z - 0.4 * y,
+                            -0.7 * x * z + 0.2 * y * y + 0.3 * z], axis=1)
+
+
+def control_points_for(km, u: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Control points (N, 3) whose surfaces pass through ``X + u(X)`` at every sample of the kinematic
+    model ``km`` (least squares; asserts that the samples are matched to 1e-13, i.e. that the surfaces can
+    carry the motion: true for any polynomial u of degree <= 2 on biquadratic or finer patches)."""
+    J = km.sample_basis().toarray()
+    Xs = km.sample_points()
+    q = np.linalg.lstsq(J, Xs + u(Xs), rcond=None)[0]
+    if not np.allclose(J @ q, Xs + u(Xs), atol=1e-13):
+        raise AssertionError("the surfaces cannot carry the displacement exactly at the samples")
+    return q
+
+
 def small_discretisation(model: str = "box", order: int = 2):
     """A :class:`~smem_core.dynamics.Discretisation` of a small model (``"box"``: 6 biquadratic faces,
     162 DOFs; ``"beam"``: two unjoined slabs, 270 DOFs), preprocessed once per process."""

@@ -71,16 +71,9 @@ def test_paper_error_term_decides_the_answer():
 
 def _quadratic_motion(km):
     """Control points of the surfaces moved by a quadratic displacement, and the displacement."""
-    def u(X):
-        x, y, z = X.T
-        return 1e-2 * np.stack([0.3 * x * y - 0.2 * z * z + 0.1 * x, x * x + 0.5 * y * z - 0.4 * y,
-                                -0.7 * x * z + 0.2 * y * y + 0.3 * z], axis=1)
+    from smem_core.testing import control_points_for, quadratic_displacement
 
-    J = km.sample_basis().toarray()
-    Xs = km.sample_points()
-    q = np.linalg.lstsq(J, Xs + u(Xs), rcond=None)[0]
-    assert np.allclose(J @ q, Xs + u(Xs), atol=1e-13)
-    return q, u
+    return control_points_for(km, quadratic_displacement), quadratic_displacement
 
 
 @pytest.mark.parametrize("local", [False, True])

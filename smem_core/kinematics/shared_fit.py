@@ -13,9 +13,11 @@ parts, with the constant fitted as well::
     P_o(X) = t_o + M(xi_o) c_o,   xi_o = (X - Xbar_o) / l_o,
     (t_o, c_o) = argmin sum_{s in o} a_s |t + M(xi_o(X_s)) c - b_s|^2
 
-(weighted least squares over the monomials ``1, xi, xi^2`` of the order, solved by an
-SVD with unit-scaled columns; directions with a singular-value ratio below
-``rank_tolerance`` are dropped: a pseudo-inverse fit). A set of parts that encloses
+(weighted least squares over the monomials ``1, xi, xi^2`` of the order, solved by SVDs
+with unit-scaled columns, the affine columns first and the quadratic ones on what they
+leave; quadratic directions with a singular-value ratio below ``rank_tolerance`` are
+dropped, so an affine motion stays exact where the samples do not determine a quadratic,
+e.g. on a cylinder, a sphere or an L-shaped pair of faces). A set of parts that encloses
 a volume (the four faces of a slab, a closed surface) determines a quadratic
 uniquely, so every quadratic displacement is reproduced exactly by the blend (the
 weights are a partition of unity), and so is every affine one by any set.
@@ -53,19 +55,57 @@ from .fitting import Fit, monomials, n_monomials, origin_centers, part_lengths
 RANK_TOLERANCE = 1e-8
 
 
+def scaled_columns(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Columns of B scaled to unit norm, and the scales. A column below 1e-12 of the largest norm is zeroed,
+    not scaled up: it is the rounding noise of a monomial that vanishes on the samples (xi_x on the plane
+    x = 0.1 is 1e-17, not 0), and scaled to unit norm it would look like an independent column."""
+    norms = np.linalg.norm(B, axis=0)
+    keep = norms > 1e-12 * (norms.max() if norms.size else 0.0)
+    inv = np.where(keep, 1.0 / np.where(keep, norms, 1.0), 0.0)
+    return B * inv, inv
+
+
+def _tpinv(B: np.ndarray, tol: float) -> tuple[np.ndarray, float, int]:
+    """Truncated pseudo-inverse of B (singular values below ``tol`` times the largest dropped), the smallest
+    kept singular-value ratio and the number of dropped directions."""
+    U, s, Vt = np.linalg.svd(B, full_matrices=False)
+    if s.size == 0 or s[0] <= 0:
+        return np.zeros((B.shape[1], B.shape[0])), 0.0, int(B.shape[1])
+    keep = s > tol * s[0]
+    return (Vt[keep].T / s[keep]) @ U[:, keep].T, float(s[keep].min() / s[0]), int(np.count_nonzero(~keep))
+
+
 def _pinv_fit(phi: np.ndarray, a: np.ndarray, tol: float) -> tuple[np.ndarray, float, int]:
     """``L`` (nc, m) with ``c = L r`` the minimum-norm (in scaled columns) weighted least-squares fit of
     ``r`` by the columns of ``phi`` (m, nc) with weights ``a`` (m,). Returns L, the ratio of the smallest
     kept to the largest singular value, and the number of dropped directions."""
     sa = np.sqrt(np.asarray(a, dtype=float))
+    B, inv = scaled_columns(sa[:, None] * phi)
+    Linv, ratio, dropped = _tpinv(B, tol)
+    return (Linv * inv[:, None]) * sa[None, :], ratio, dropped
+
+
+def _affine_safe_fit(phi: np.ndarray, a: np.ndarray, tol: float) -> tuple[np.ndarray, float, int, int]:
+    """As :func:`_pinv_fit` for ``phi = [1, xi, higher monomials]``, but among the least-squares fits the one
+    with the smallest scaled *higher* coefficients: those are fitted to what the affine columns leave, so a
+    direction the samples do not determine (x^2 + y^2 - r^2 on a cylinder, (y - c)(z - c) on an L-shaped pair
+    of faces) is dropped from them only, and data given by an affine map is fitted by that map exactly (the
+    minimum-norm fit moves part of the constant and linear coefficients into the dropped direction). The same
+    fit as :func:`_pinv_fit` where every direction is determined. Returns L, the smallest kept ratio, the
+    dropped higher directions and the dropped affine directions."""
+    sa = np.sqrt(np.asarray(a, dtype=float))
     B = sa[:, None] * phi
-    norms = np.linalg.norm(B, axis=0)
-    norms = np.where(norms > 0, norms, 1.0)
-    U, s, Vt = np.linalg.svd(B / norms, full_matrices=False)
-    keep = s > tol * s[0]
-    Linv = (Vt[keep].T / s[keep]) @ U[:, keep].T  # (nc, m) on scaled columns
-    L = (Linv / norms[:, None]) * sa[None, :]
-    return L, float(s[keep].min() / s[0]), int(np.count_nonzero(~keep))
+    BA, iA = scaled_columns(B[:, :4])
+    BQ, iQ = scaled_columns(B[:, 4:])
+    LA, rA, dropA = _tpinv(BA, tol)
+    if BQ.shape[1]:
+        LQ, rQ, dropQ = _tpinv(BQ - BA @ (LA @ BQ), tol)
+        cQ = LQ - (LQ @ BA) @ LA  # LQ (I - BA LA)
+    else:
+        cQ, rQ, dropQ = np.zeros((0, B.shape[0])), 1.0, 0
+    cA = LA - (LA @ BQ) @ cQ  # LA (I - BQ cQ)
+    L = np.vstack([cA * iA[:, None], cQ * iQ[:, None]]) * sa[None, :]
+    return L, min(rA, rQ), dropQ, dropA
 
 
 def _local_residual_map(smp: Samples, blocks, center, lo: float, lq: float, order: int, tol: float):
@@ -97,7 +137,7 @@ def build_shared_fit(
     Same arguments as :func:`~smem_core.kinematics.fitting.build_fit`; ``local`` adds each part's
     fit of the shared polynomial's residual (see the module docs). Returns the fit and a
     report: per-origin rank ratio and dropped directions. Raises :class:`SmemError` when an
-    origin's samples cannot determine even its affine fit (all its parts' samples on a line).
+    origin's samples cannot determine even its affine fit (all its parts' samples on a plane or a line).
     """
     nm = n_monomials(order)
     P = len(samples)
@@ -120,12 +160,11 @@ def build_shared_fit(
         l_o[o] = lo
         xi = (pts - centers[o]) / lo
         phi = np.concatenate([np.ones((pts.shape[0], 1)), monomials(xi, order)], axis=1)
-        Lf, ratios[o], dropped[o] = _pinv_fit(phi, a, rank_tolerance)
+        Lf, ratios[o], dropped[o], affine_dropped = _affine_safe_fit(phi, a, rank_tolerance)
         # affine part must be determined: the constant and the three linear columns kept
-        lin = _pinv_fit(phi[:, :4], a, rank_tolerance)
-        if lin[2] > 0:
-            raise SmemError(f"origin {o}: the samples of its parts {members.tolist()} lie on a line or in a "
-                            "point; an affine fit is not determined. Assign these parts to a larger origin "
+        if affine_dropped > 0:
+            raise SmemError(f"origin {o}: the samples of its parts {members.tolist()} lie in a plane, on a line "
+                            "or in a point; an affine fit is not determined. Assign these parts to a larger origin "
                             "(kinematics.origins)")
         # columns of the stacked bases of the members
         start = 0
