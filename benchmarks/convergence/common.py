@@ -118,21 +118,43 @@ def elastic_stiffness(Dq: sp.csr_matrix, v: np.ndarray, E=E_MOD, nu=NU) -> sp.cs
     return sp.bmat(blocks, format="csr")
 
 
-def refit(km, fit: str = "shared", **kw):
+def refit(km, fit: str = "shared", part_origin=None, **kw):
     """The kinematic model with its fits replaced: ``"shared"`` (one joint polynomial per origin,
-    :mod:`smem_core.kinematics.shared_fit`) or ``"part"`` (the paper's, unchanged)."""
-    if fit == "part":
+    :mod:`smem_core.kinematics.shared_fit`) or ``"part"`` (the paper's, unchanged). ``part_origin``
+    (P,) assigns the parts to other origins (default: the model's own)."""
+    if fit == "part" and part_origin is None:
         return km
     from dataclasses import replace
 
+    from smem_core.kinematics.fitting import build_fit
     from smem_core.kinematics.shared_fit import build_shared_fit
 
-    f, rep = build_shared_fit(km.model.parts, km.samples, km.fit.part_origin, km.order,
-                              offsets=km.model.offsets(), lengths=km.rest.lengths, **kw)
+    po = km.fit.part_origin if part_origin is None else np.asarray(part_origin)
+    if fit == "part":
+        f, rep = build_fit(km.model.parts, km.samples, po, km.order, offsets=km.model.offsets(),
+                           lengths=km.rest.lengths), {}
+    else:
+        f, rep = build_shared_fit(km.model.parts, km.samples, po, km.order,
+                                  offsets=km.model.offsets(), lengths=km.rest.lengths, **kw)
     Gam, G = operators(f, km.weights, km.quadrature.points, weight_gradients=km.weight_gradients)
     report = dict(km.report)
     report["fit"] = {**f.report(), **rep}
     return replace(km, fit=f, Gamma=Gam, G=G, report=report)
+
+
+def control_point_stiffness(km, E=E_MOD, nu=NU) -> np.ndarray:
+    """(3N, 3N) dense coordinate-major elastic stiffness in the control points: assembled in the fits'
+    independent coefficients (``Pi = S Pic``, :func:`coefficient_basis`) and mapped through ``Pic``."""
+    N = km.n_control_points
+    S, Pic = coefficient_basis(km)
+    Kc = elastic_stiffness(sp.csr_matrix(km.G @ S), km.quadrature_volumes, E, nu).toarray()
+    nc = Pic.shape[0]
+    Pd = Pic.toarray()
+    K = np.zeros((3 * N, 3 * N))
+    for c in range(3):
+        for d in range(3):
+            K[c * N:(c + 1) * N, d * N:(d + 1) * N] = Pd.T @ Kc[c * nc:(c + 1) * nc, d * nc:(d + 1) * nc] @ Pd
+    return K
 
 
 def coefficient_basis(km) -> tuple[sp.csr_matrix, sp.csr_matrix]:
@@ -175,16 +197,7 @@ class StaticCantilever:
         Pi = self.Pi = sp.csr_matrix(km.Pi)
         N = self.N = km.n_control_points
         v = km.quadrature_volumes
-        S, Pic = coefficient_basis(km)
-        Gc = sp.csr_matrix(km.G @ S)
-        Kc = elastic_stiffness(Gc, v, E, nu).toarray()
-        nc = Pic.shape[0]
-        Pd = Pic.toarray()
-        K = np.zeros((3 * N, 3 * N))
-        for c in range(3):
-            for d in range(3):
-                K[c * N:(c + 1) * N, d * N:(d + 1) * N] = Pd.T @ Kc[c * nc:(c + 1) * nc, d * nc:(d + 1) * nc] @ Pd
-        self.K_el = K
+        self.K_el = control_point_stiffness(km, E, nu)
         self.a = km.sample_areas()
         self.J = km.sample_basis()
         self.counts = [s.points.shape[0] for s in km.samples]

@@ -1,4 +1,4 @@
-"""Deformation-origin strategies: the final paper's min-cost flow, single, per part, per component."""
+"""Deformation-origin strategies: the final paper's min-cost flow, single, per part, per component, box cells, grouped."""
 from .strategies import (
     ORIGIN_STRATEGIES,
     ComponentOrigins,
@@ -7,8 +7,9 @@ from .strategies import (
     SingleOrigin,
 )
 from .cells import BoxCellOrigins
+from .grouped import GroupedOrigins
 
-__all__ = ["ORIGIN_STRATEGIES", "BoxCellOrigins", "ComponentOrigins", "FlowOrigins", "PerPartOrigins", "SingleOrigin"]
+__all__ = ["ORIGIN_STRATEGIES", "BoxCellOrigins", "GroupedOrigins", "ComponentOrigins", "FlowOrigins", "PerPartOrigins", "SingleOrigin"]
 
 
 from smem_core import hookimpl  # noqa: E402
@@ -16,5 +17,5 @@ from smem_core import hookimpl  # noqa: E402
 
 @hookimpl
 def smem_register(registry):
-    for cls in ORIGIN_STRATEGIES + (BoxCellOrigins,):
+    for cls in ORIGIN_STRATEGIES + (BoxCellOrigins, GroupedOrigins):
         registry.add_origins(cls)

@@ -1,0 +1,98 @@
+"""Grouped origins: the smallest groups of touching parts whose samples determine the shared fit.
+
+The shared fits (:mod:`smem_core.kinematics.shared_fit`, ``kinematics.fit: "shared"`` or
+``"shared_local"``) give every origin one polynomial fitted to all its parts' samples. That
+polynomial is only determined when the samples do not lie on a quadric of too low a rank: one
+planar face determines 6 of the 10 quadratic monomials, two faces of a box 9, three 10. This
+rule starts with one group per part and, while a group's samples leave the polynomial of
+``order`` undetermined (rank of ``[1, xi, xi^2]`` below its column count, or of the affine
+columns below 4), merges it with the touching group (tessellations within ``tolerance``) whose
+union has the smallest diameter among those that raise its rank (any touching group when none
+does). The group of lowest rank (then smallest area) goes first.
+
+On a slab beam this rebuilds the slabs (the end caps join their slabs), as ``box_cells`` does,
+but unlike ``box_cells`` it does not depend on how the model is turned and it does not lump
+curved patches whose boxes overlap: a curved patch that determines a quadratic by itself (a
+teapot patch) stays its own origin, and a planar one joins a neighbour.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from smem_core.kinematics.fitting import monomials, n_monomials
+from smem_core.kinematics.shared_fit import RANK_TOLERANCE, scaled_columns
+from smem_core.params import Param
+from smem_core.stages.origins import OriginAssignment, OriginStrategy
+
+
+def fit_ranks(samples, members, order: int, tol: float = RANK_TOLERANCE) -> tuple[int, int]:
+    """(rank of the affine columns, rank of all columns) of a shared fit of ``members``' samples."""
+    pts = np.concatenate([samples[p].points for p in members])
+    a = np.concatenate([samples[p].weights for p in members])
+    c = (a @ pts) / a.sum()
+    lo = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
+    phi = np.concatenate([np.ones((pts.shape[0], 1)), monomials((pts - c) / lo, order)], axis=1)
+    B, _ = scaled_columns(np.sqrt(a)[:, None] * phi)
+
+    def rank(M: np.ndarray) -> int:
+        s = np.linalg.svd(M, compute_uv=False)
+        return int(np.count_nonzero(s > tol * s[0])) if s.size and s[0] > 0 else 0
+
+    return rank(B[:, :4]), rank(B)
+
+
+class GroupedOrigins(OriginStrategy):
+    """One origin per smallest group of touching parts whose samples determine the shared fit.
+
+    For fits `shared` and `shared_local`: starting from one group per part, a group that leaves the polynomial
+    undetermined merges with the touching group whose union is smallest. It rebuilds the slabs of a slab beam
+    however the beam is turned, and keeps a curved patch that determines a quadratic alone as its own origin.
+    """
+
+    type = "grouped"
+    params = {
+        "order": Param("integer", "polynomial order every group's samples must determine (use the kinematics' "
+                       "order)", default=2, choices=(1, 2)),
+        "tolerance": Param("number", "parts whose tessellations come this close (a fraction of the model's "
+                           "bounding-box diagonal) touch", default=1e-6, minimum=0, maximum=0.1),
+    }
+
+    def assign(self, rest, weights, points, volumes) -> OriginAssignment:
+        from .strategies import touching_parts
+
+        order = int(self.config.get("order", 2))
+        samples, P = rest.samples, rest.n_parts
+        full = 1 + n_monomials(order)
+        A = touching_parts(rest, float(self.config.get("tolerance", 1e-6)) * rest.size).tolil()
+        groups = {p: [p] for p in range(P)}
+        label = np.arange(P)
+        rank = {p: fit_ranks(samples, [p], order) for p in range(P)}
+        area = {p: float(samples[p].weights.sum()) for p in range(P)}
+
+        def diameter(members) -> float:
+            pts = np.concatenate([samples[p].points for p in members])
+            return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+
+        merges = 0
+        while True:
+            todo = [g for g in groups if rank[g][0] < 4 or rank[g][1] < full]
+            if not todo:
+                break
+            g = min(todo, key=lambda h: (rank[h][1], rank[h][0], area[h]))
+            neighbours = {int(label[q]) for p in groups[g] for q in A.rows[p]} - {g}
+            if not neighbours:
+                break  # an isolated undetermined group: left for the fit to report
+            best = None
+            for h in neighbours:
+                r = fit_ranks(samples, groups[g] + groups[h], order)
+                gain = (r[0] + r[1]) > (rank[g][0] + rank[g][1])
+                key = (not gain, diameter(groups[g] + groups[h]), h)
+                if best is None or key < best[0]:
+                    best = (key, h, r)
+            _, h, r = best
+            groups[h] = groups[h] + groups.pop(g)
+            label[groups[h]] = h
+            rank[h], area[h] = r, area[h] + area.pop(g)
+            rank.pop(g)
+            merges += 1
+        return OriginAssignment.from_labels(label, {"strategy": "grouped", "merges": merges})
