@@ -285,3 +285,31 @@ def test_zero_coupling_coefficients_are_refused_naming_the_scene_key():
     })
     with pytest.raises(SmemError, match=r"\$\.coupling: kappa and kappa_mass are both 0"):
         build_system(scene, cache=False)
+
+
+def test_static_solve_with_zero_kappa_is_refused_where_the_fits_do_not_hold_every_control_point():
+    # a slab beam of biquadratic faces has 90 control points per coordinate but its fits see fewer
+    # (one quadratic per slab): with kappa = 0 the unseen free motions have no stiffness at all, so
+    # the static problem is singular; kappa_mass does not help a static solve
+    import pytest
+
+    from smem_core.errors import SmemError
+    from smem_core.scene import load_scene
+    from smem_core.simulation import build_system
+    from smem_core.testing import make_stage
+
+    def scene(kappa):
+        return load_scene({
+            "geometry": {"type": "slab_beam", "slabs": 2, "degree": 2},
+            "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 2},
+            "kinematics": {"fit": "shared", "origins": {"type": "box_cells"}},
+            "materials": [{"type": "linear", "youngs_modulus": 1e6}],
+            "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-6, -1, -1], [1e-6, 1, 1]]}}],
+            "coupling": {"kappa": kappa, "kappa_mass": 0.1, "error": "own"},
+            "integrator": {"type": "quasi_static"},
+        })
+
+    integ = make_stage("integrator", {"type": "quasi_static"})
+    with pytest.raises(SmemError, match=r"\$\.coupling\.kappa: 0, .* see only \d+ of the 69 free"):
+        integ.setup(build_system(scene(0.0), cache=False)[0], 1)
+    make_stage("integrator", {"type": "quasi_static"}).setup(build_system(scene(1.0), cache=False)[0], 1)

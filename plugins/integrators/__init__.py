@@ -18,6 +18,7 @@ Prescribed control points are eliminated: their positions at the end of the
 step are known, so the unknowns are the free DOFs only.
 """
 import numpy as np
+import scipy.sparse as sp
 
 from smem_core import hookimpl
 from smem_core.energies.elastic import MaterialDomainError
@@ -350,6 +351,8 @@ class QuasiStatic(Integrator):
                 f"$.boundary_conditions: the static problem is singular: the pins leave {free} rigid motion"
                 f"{'s' if free > 1 else ''} of the model free (a static solve has no inertia to hold it); "
                 "pin more control points (e.g. a whole end face), or use a dynamic integrator")
+        if system.kappa == 0:
+            _refuse_unheld_motions(system)
 
     def step(self, system, state: State) -> State:
         ws = self.workspace(system).data
@@ -380,6 +383,23 @@ class QuasiStatic(Integrator):
         _finite_or_fail(k1, x)
         _record(ws, info)
         return State(q=x.reshape(-1, 3), v=np.zeros_like(x).reshape(-1, 3), t=lam, step=k1)
+
+
+def _refuse_unheld_motions(system) -> None:
+    """With ``coupling.kappa`` 0 only the fits (Pi) and the held parts' error term give the free control points
+    stiffness; a motion that neither sees makes every static solve singular. Checked by the rank of both on the
+    free control points (dense SVD: paid only for this unusual setting)."""
+    free = np.asarray(system.free)
+    Pi = system.disc.Pi
+    Pi = (Pi.toarray() if sp.issparse(Pi) else np.asarray(Pi))[:, free]
+    Eg = system.E_gamma[free][:, free].toarray()
+    seen = int(np.linalg.matrix_rank(np.vstack([Pi, Eg])))
+    if seen < free.size:
+        raise SmemError(
+            f"$.coupling.kappa: 0, but the fits and the held parts' error term see only {seen} of the {free.size} "
+            "free control-point motions per coordinate; a static solve has no stiffness for the others (the error "
+            "term is what holds them). Set coupling.kappa > 0 (default 1), or use a dynamic integrator "
+            "(coupling.kappa_mass gives them mass)")
 
 
 INTEGRATORS = (LinearlyImplicitEuler, NewtonEuler, QuasiStatic)
