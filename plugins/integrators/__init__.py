@@ -185,7 +185,9 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
     gf = g[fd]
     r0 = float(np.linalg.norm(gf))
     ref = r0  # relative to the residual at the start of the step
-    floor = 1e-12 * system.force_scale  # forces this small are round-off of the stresses
+    # forces this small are round-off of the stresses: 1e-12 of the force of a unit strain, or ten times the
+    # measured round-off of the forces at rest where cancellation makes that larger
+    floor = max(1e-12 * system.force_scale, 10.0 * system.force_roundoff)
     e_floor = 1e-12 * system.force_scale * system.length
     residuals.append(r0)
     f = objective(x)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smem_core.kinematics.fitting import monomials, n_monomials
+from smem_core.kinematics.fitting import column_floor, monomials, n_monomials
 from smem_core.kinematics.shared_fit import RANK_TOLERANCE, scaled_columns
 from smem_core.params import Param
 from smem_core.stages.origins import OriginAssignment, OriginStrategy
@@ -32,13 +32,20 @@ def fit_ranks(samples, members, order: int, tol: float = RANK_TOLERANCE) -> tupl
     c = (a @ pts) / a.sum()
     lo = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
     phi = np.concatenate([np.ones((pts.shape[0], 1)), monomials((pts - c) / lo, order)], axis=1)
-    B, _ = scaled_columns(np.sqrt(a)[:, None] * phi)
+    B, _ = scaled_columns(np.sqrt(a)[:, None] * phi, column_floor(pts, lo))
 
     def rank(M: np.ndarray) -> int:
         s = np.linalg.svd(M, compute_uv=False)
         return int(np.count_nonzero(s > tol * s[0])) if s.size and s[0] > 0 else 0
 
     return rank(B[:, :4]), rank(B)
+
+
+def _tie(x: float) -> float:
+    """x rounded to 9 digits: areas and diameters that agree but for rounding (the faces of a box, a model
+    moved away from the coordinate origin) tie, and the tie goes to the lower group index, so the groups do not
+    depend on where the model stands."""
+    return float(f"{x:.9e}")
 
 
 class GroupedOrigins(OriginStrategy):
@@ -73,12 +80,13 @@ class GroupedOrigins(OriginStrategy):
             pts = np.concatenate([samples[p].points for p in members])
             return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
 
+        total = sum(area.values()) or 1.0
         merges = 0
         while True:
             todo = [g for g in groups if rank[g][0] < 4 or rank[g][1] < full]
             if not todo:
                 break
-            g = min(todo, key=lambda h: (rank[h][1], rank[h][0], area[h]))
+            g = min(todo, key=lambda h: (rank[h][1], rank[h][0], _tie(area[h] / total), h))
             neighbours = {int(label[q]) for p in groups[g] for q in A.rows[p]} - {g}
             if not neighbours:
                 break  # an isolated undetermined group: left for the fit to report
@@ -86,7 +94,7 @@ class GroupedOrigins(OriginStrategy):
             for h in neighbours:
                 r = fit_ranks(samples, groups[g] + groups[h], order)
                 gain = (r[0] + r[1]) > (rank[g][0] + rank[g][1])
-                key = (not gain, diameter(groups[g] + groups[h]), h)
+                key = (not gain, _tie(diameter(groups[g] + groups[h]) / rest.size), h)
                 if best is None or key < best[0]:
                     best = (key, h, r)
             _, h, r = best

@@ -194,21 +194,33 @@ class ElasticTerm(Energy):
 
 
 class QuadraticTerm(Energy):
-    """``1/2 q^T (H (x) I3) q`` for a constant symmetric scalar matrix H (N, N)."""
+    """``1/2 q^T (H (x) I3) q`` for a constant symmetric scalar matrix H (N, N).
+
+    q0 (N, 3), optional: a state that H annihilates in exact arithmetic, ``H q0 = 0``: the rest control
+    points for the coupling energy, whose error operators vanish on the identity map because every fit
+    reproduces affine maps. Value and gradient are then evaluated on ``u = q - q0`` (``1/2 u^T H u``,
+    ``H u``): the same in exact arithmetic, but ``H q`` of absolute positions is pure cancellation far from
+    the coordinate origin (a 0.2 m box 1 km away: a spurious rest force of 10 N and energy noise of 1e-6 J,
+    which stalls a line search), while ``H u`` is not.
+    """
 
     has_constant_hessian = True
 
-    def __init__(self, H):
+    def __init__(self, H, q0: np.ndarray | None = None):
         self.H = sp.csr_matrix(H, dtype=float)
         self._full: sp.csr_matrix | None = None
+        self.Q0 = None if q0 is None else np.asarray(q0, dtype=float).reshape(-1, 3).copy()
+
+    def _u(self, q: np.ndarray) -> np.ndarray:
+        Q = np.asarray(q, dtype=float).reshape(-1, 3)
+        return Q if self.Q0 is None else Q - self.Q0
 
     def value(self, q: np.ndarray) -> float:
-        Q = np.asarray(q, dtype=float).reshape(-1, 3)
-        return 0.5 * float(np.sum(Q * (self.H @ Q)))
+        U = self._u(q)
+        return 0.5 * float(np.sum(U * (self.H @ U)))
 
     def gradient(self, q: np.ndarray) -> np.ndarray:
-        Q = np.asarray(q, dtype=float).reshape(-1, 3)
-        return np.asarray(self.H @ Q).reshape(-1)
+        return np.asarray(self.H @ self._u(q)).reshape(-1)
 
     def hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
         if self._full is None:

@@ -169,19 +169,37 @@ def origin_centers(samples: list[Samples], part_origin: np.ndarray, n_origins: i
     return num / den[:, None]
 
 
-def _weighted_solver(phi: np.ndarray, a: np.ndarray) -> tuple[np.ndarray | None, float]:
+#: a monomial column below this fraction of the largest column norm is rounding noise (near the coordinate origin)
+COLUMN_FLOOR = 1e-12
+
+
+def column_floor(points: np.ndarray, length: float) -> float:
+    """Relative column norm below which a monomial column of ``xi = (X - c) / length`` is rounding noise.
+
+    points (m, 3) [model units]. Far from the coordinate origin the noise of xi reaches
+    :func:`~smem_core.kinematics.rounding.position_noise` / length (the face x = 1000.2 of a 0.2 m box has
+    xi_x of 1.6e-12, not 0). Returns the larger of :data:`COLUMN_FLOOR` and that, so a fit's rank does not
+    depend on where the model stands.
+    """
+    from .rounding import position_noise
+
+    return max(COLUMN_FLOOR, position_noise(points) / float(length)) if length > 0 else COLUMN_FLOOR
+
+
+def _weighted_solver(phi: np.ndarray, a: np.ndarray, floor: float = COLUMN_FLOOR) -> tuple[np.ndarray | None, float]:
     """Weighted least-squares operator ``L`` (nc, m) with ``c = L r`` minimising ``sum a (phi c - r)^2``.
 
     Solved by an SVD of ``sqrt(a) phi`` with its columns scaled to unit norm
     (the normal equations would square the condition number). Returns
     ``(L, ratio)``, ``ratio`` = smallest / largest singular value of the scaled
     matrix (a unit-free rank measure); ``L`` is None when ``ratio`` is below
-    :data:`RANK_TOLERANCE` (the fit is rank deficient).
+    :data:`RANK_TOLERANCE` (the fit is rank deficient), or when a column is below ``floor`` of the
+    largest (rounding noise, see :func:`column_floor`).
     """
     sa = np.sqrt(np.asarray(a, dtype=float))
     B = sa[:, None] * phi
     norms = np.linalg.norm(B, axis=0)
-    if norms.size == 0 or norms.max() <= 0 or norms.min() <= 1e-12 * norms.max():
+    if norms.size == 0 or norms.max() <= 0 or norms.min() <= floor * norms.max():
         return None, 0.0
     U, S, Vt = np.linalg.svd(B / norms, full_matrices=False)
     ratio = float(S[-1] / S[0])
@@ -204,7 +222,7 @@ def linear_rank_ratios(samples: list[Samples], part_origin: np.ndarray, lengths:
     out = np.empty(len(samples))
     for p, s in enumerate(samples):
         xi = (s.points - centers[part_origin[p]]) / lengths[p]
-        out[p] = _weighted_solver(xi, s.weights)[1]
+        out[p] = _weighted_solver(xi, s.weights, column_floor(s.points, lengths[p]))[1]
     return out
 
 
@@ -258,7 +276,8 @@ def build_fit(
         a = np.asarray(s.weights, dtype=float)
         xi = (s.points - centers[o]) / ell[p]
         phi = monomials(xi, order)
-        L1, r1 = _weighted_solver(phi[:, :3], a)
+        floor = column_floor(s.points, ell[p])
+        L1, r1 = _weighted_solver(phi[:, :3], a, floor)
         cond[p, 0] = r1
         if L1 is None:
             raise SmemError(
@@ -270,7 +289,7 @@ def build_fit(
             )
         K = L1
         if order >= 2:
-            L2, r2 = _weighted_solver(phi[:, 3:], a)
+            L2, r2 = _weighted_solver(phi[:, 3:], a, floor)
             cond[p, 1] = r2
             if L2 is None:
                 raise SmemError(

@@ -27,6 +27,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .rest import RestGeometry
+from .rounding import position_noise
 
 #: distances below this fraction of the model size count as "on the surface"
 ON_SURFACE = 1e-12
@@ -248,7 +249,7 @@ def proximity(
             if idx.size == 0:
                 continue
             exact = np.linalg.norm(part_p.evaluate(params[idx, 0], params[idx, 1]) - Y[idx], axis=1) \
-                <= FLAT_PARAM_TOL * rest.lengths[p]
+                <= max(FLAT_PARAM_TOL * rest.lengths[p], position_noise(Y[idx]))
             idx = idx[~exact]
             if idx.size == 0:
                 continue
@@ -262,7 +263,7 @@ def proximity(
             on_boundary[idx] = _at_bounds(part_p, params[idx])
     diff = Xp - Y
     d = np.linalg.norm(diff, axis=1)
-    on = d <= ON_SURFACE * rest.size
+    on = d <= max(ON_SURFACE * rest.size, position_noise(Xp))
     u = np.where(on[:, None], 0.0, diff / np.where(on, 1.0, d)[:, None])
 
     cast = np.flatnonzero(~on & ~lonely)

@@ -49,18 +49,19 @@ import scipy.sparse as sp
 
 from ..errors import SmemError
 from ..geometry import Samples
-from .fitting import Fit, monomials, n_monomials, origin_centers, part_lengths
+from .fitting import COLUMN_FLOOR, Fit, column_floor, monomials, n_monomials, origin_centers, part_lengths
 
 #: singular-value ratio (of the column-scaled, area-weighted matrix) below which a direction is dropped
 RANK_TOLERANCE = 1e-8
 
 
-def scaled_columns(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Columns of B scaled to unit norm, and the scales. A column below 1e-12 of the largest norm is zeroed,
+def scaled_columns(B: np.ndarray, floor: float = COLUMN_FLOOR) -> tuple[np.ndarray, np.ndarray]:
+    """Columns of B scaled to unit norm, and the scales. A column below ``floor`` of the largest norm is zeroed,
     not scaled up: it is the rounding noise of a monomial that vanishes on the samples (xi_x on the plane
-    x = 0.1 is 1e-17, not 0), and scaled to unit norm it would look like an independent column."""
+    x = 0.1 is 1e-17, not 0; see :func:`~smem_core.kinematics.fitting.column_floor`), and scaled to unit norm
+    it would look like an independent column."""
     norms = np.linalg.norm(B, axis=0)
-    keep = norms > 1e-12 * (norms.max() if norms.size else 0.0)
+    keep = norms > floor * (norms.max() if norms.size else 0.0)
     inv = np.where(keep, 1.0 / np.where(keep, norms, 1.0), 0.0)
     return B * inv, inv
 
@@ -75,17 +76,18 @@ def _tpinv(B: np.ndarray, tol: float) -> tuple[np.ndarray, float, int]:
     return (Vt[keep].T / s[keep]) @ U[:, keep].T, float(s[keep].min() / s[0]), int(np.count_nonzero(~keep))
 
 
-def _pinv_fit(phi: np.ndarray, a: np.ndarray, tol: float) -> tuple[np.ndarray, float, int]:
+def _pinv_fit(phi: np.ndarray, a: np.ndarray, tol: float, floor: float = COLUMN_FLOOR) -> tuple[np.ndarray, float, int]:
     """``L`` (nc, m) with ``c = L r`` the minimum-norm (in scaled columns) weighted least-squares fit of
     ``r`` by the columns of ``phi`` (m, nc) with weights ``a`` (m,). Returns L, the ratio of the smallest
     kept to the largest singular value, and the number of dropped directions."""
     sa = np.sqrt(np.asarray(a, dtype=float))
-    B, inv = scaled_columns(sa[:, None] * phi)
+    B, inv = scaled_columns(sa[:, None] * phi, floor)
     Linv, ratio, dropped = _tpinv(B, tol)
     return (Linv * inv[:, None]) * sa[None, :], ratio, dropped
 
 
-def _affine_safe_fit(phi: np.ndarray, a: np.ndarray, tol: float) -> tuple[np.ndarray, float, int, int]:
+def _affine_safe_fit(phi: np.ndarray, a: np.ndarray, tol: float,
+                     floor: float = COLUMN_FLOOR) -> tuple[np.ndarray, float, int, int]:
     """As :func:`_pinv_fit` for ``phi = [1, xi, higher monomials]``, but among the least-squares fits the one
     with the smallest scaled *higher* coefficients: those are fitted to what the affine columns leave, so a
     direction the samples do not determine (x^2 + y^2 - r^2 on a cylinder, (y - c)(z - c) on an L-shaped pair
@@ -95,8 +97,8 @@ def _affine_safe_fit(phi: np.ndarray, a: np.ndarray, tol: float) -> tuple[np.nda
     dropped higher directions and the dropped affine directions."""
     sa = np.sqrt(np.asarray(a, dtype=float))
     B = sa[:, None] * phi
-    BA, iA = scaled_columns(B[:, :4])
-    BQ, iQ = scaled_columns(B[:, 4:])
+    BA, iA = scaled_columns(B[:, :4], floor)
+    BQ, iQ = scaled_columns(B[:, 4:], floor)
     LA, rA, dropA = _tpinv(BA, tol)
     if BQ.shape[1]:
         LQ, rQ, dropQ = _tpinv(BQ - BA @ (LA @ BQ), tol)
@@ -116,7 +118,7 @@ def _local_residual_map(smp: Samples, blocks, center, lo: float, lq: float, orde
     that subtracts the shared polynomial's values (``phi_o``: its constant and monomials at the samples).
     """
     xq = (smp.points - center) / lq
-    Lq, _, _ = _pinv_fit(monomials(xq, order), smp.weights, tol)
+    Lq, _, _ = _pinv_fit(monomials(xq, order), smp.weights, tol, column_floor(smp.points, lq))
     phi_o = np.concatenate([np.ones((smp.points.shape[0], 1)), monomials((smp.points - center) / lo, order)], axis=1)
     return Lq, Lq @ phi_o
 
@@ -160,7 +162,7 @@ def build_shared_fit(
         l_o[o] = lo
         xi = (pts - centers[o]) / lo
         phi = np.concatenate([np.ones((pts.shape[0], 1)), monomials(xi, order)], axis=1)
-        Lf, ratios[o], dropped[o], affine_dropped = _affine_safe_fit(phi, a, rank_tolerance)
+        Lf, ratios[o], dropped[o], affine_dropped = _affine_safe_fit(phi, a, rank_tolerance, column_floor(pts, lo))
         # affine part must be determined: the constant and the three linear columns kept
         if affine_dropped > 0:
             raise SmemError(f"origin {o}: the samples of its parts {members.tolist()} lie in a plane, on a line "
