@@ -1,4 +1,6 @@
 """Integrators and their linear algebra: conformance, conservation, convergence, failure reports."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -313,3 +315,28 @@ def test_static_solve_with_zero_kappa_is_refused_where_the_fits_do_not_hold_ever
     with pytest.raises(SmemError, match=r"\$\.coupling\.kappa: 0, .* see only \d+ of the 69 free"):
         integ.setup(build_system(scene(0.0), cache=False)[0], 1)
     make_stage("integrator", {"type": "quasi_static"}).setup(build_system(scene(1.0), cache=False)[0], 1)
+
+
+def test_quasi_static_converges_to_the_round_off_of_the_forces_on_the_teapot():
+    # the teapot's forces at rest, zero in exact arithmetic, are 3e-7 N of round-off (cancellation in
+    # F = G Pi q): far above 1e-12 of the force scale (1e-9 N), so a residual of 1e-7 N is as converged as
+    # the forces can tell; Newton stalled there before the floor took the measured round-off into account
+    import json
+
+    from smem_core.scene import load_scene
+    from smem_core.simulation import build_system
+    from smem_core.testing import make_stage
+
+    root = Path(__file__).resolve().parents[1]
+    data = json.loads((root / "scenes" / "teapot_hang.json").read_text())
+    data["geometry"]["path"] = str(root / "scenes" / data["geometry"]["path"])
+    data["integrator"] = {"type": "quasi_static"}
+    data["output"] = []
+    system, _ = build_system(load_scene(data), cache=False)
+    assert system.force_roundoff > 100 * 1e-12 * system.force_scale
+    integ = make_stage("integrator", {"type": "quasi_static"})
+    integ.setup(system, 1)
+    state = integ.step(system, integ.initial_state(system))
+    g = system.potential_gradient(state.q.reshape(-1), state.t)[system.free_dofs]
+    f = system.external_force(state.t)[system.free_dofs]
+    assert np.linalg.norm(g) <= 1e-7 * np.linalg.norm(f)
