@@ -318,9 +318,9 @@ def test_static_solve_with_zero_kappa_is_refused_where_the_fits_do_not_hold_ever
 
 
 def test_quasi_static_converges_to_the_round_off_of_the_forces_on_the_teapot():
-    # the teapot's forces at rest, zero in exact arithmetic, are 3e-7 N of round-off (cancellation in
-    # F = G Pi q): far above 1e-12 of the force scale (1e-9 N), so a residual of 1e-7 N is as converged as
-    # the forces can tell; Newton stalled there before the floor took the measured round-off into account
+    # the teapot's residual has a round-off of about 3e-8 N (cancellation in F = I + G Pi u through its
+    # ill-conditioned fits), 30 times 1e-12 of its force scale: Newton stalled there (relative residual
+    # 1.7e-9 against the tolerance 1e-10) until it measured that round-off when it stagnates
     import json
 
     from smem_core.scene import load_scene
@@ -333,10 +333,53 @@ def test_quasi_static_converges_to_the_round_off_of_the_forces_on_the_teapot():
     data["integrator"] = {"type": "quasi_static"}
     data["output"] = []
     system, _ = build_system(load_scene(data), cache=False)
-    assert system.force_roundoff > 100 * 1e-12 * system.force_scale
     integ = make_stage("integrator", {"type": "quasi_static"})
     integ.setup(system, 1)
     state = integ.step(system, integ.initial_state(system))
     g = system.potential_gradient(state.q.reshape(-1), state.t)[system.free_dofs]
     f = system.external_force(state.t)[system.free_dofs]
     assert np.linalg.norm(g) <= 1e-7 * np.linalg.norm(f)
+
+
+class _Scales:
+    force_scale = 1.0
+    length = 1.0
+
+
+def _quadratic_problem(n=12, seed=5):
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n))
+    A = M @ M.T + n * np.eye(n)
+    b = rng.standard_normal(n)
+    return A, b
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-6])
+def test_newton_stops_at_the_measured_round_off_of_its_residual(noise):
+    # a quadratic whose gradient carries a pseudo-random error of `noise` per entry: Newton cannot get below
+    # it and must stop there instead of failing. Without the error a slow, stagnating Newton is not "at
+    # round-off": it goes on to 1e-10 of the force terms' size (the stagnation rule's bound)
+    import hashlib
+
+    from smem_plugins.integrators import _newton
+
+    A, b = _quadratic_problem()
+    fd = np.arange(b.size)
+    x_star = np.linalg.solve(A, b)
+
+    def gradient(x):
+        # like round-off: deterministic in the bits of x, uncorrelated between any two different x
+        bits = np.random.default_rng(int.from_bytes(hashlib.sha256(x.tobytes()).digest()[:8], "little"))
+        return A @ x - b + noise * bits.standard_normal(x.size), float(np.linalg.norm(b))
+
+    # the Hessian is 4 A: Newton steps are a quarter long, the residual falls by 3/4 per iteration
+    x, info = _newton(_Scales(), np.zeros_like(b), fd, lambda x: 0.5 * x @ A @ x - b @ x, gradient,
+                      lambda x, project: sp.csr_matrix(4.0 * A), tol=1e-12, max_iter=200, step=1, what="test",
+                      singular_advice="", line_search=False)
+    err = np.linalg.norm(A @ x - b)
+    if noise:
+        assert err <= 10 * noise * np.sqrt(2 * b.size)
+        assert info["iterations"] < 120  # it stopped once at the round-off, not at max_iter
+    else:
+        assert err <= 1e-10 * np.linalg.norm(b)
+    np.testing.assert_allclose(x, x_star, atol=max(1e3 * noise, 1e-10))

@@ -4,9 +4,9 @@ Mathematics: the method is invariant under translation of the rest geometry (the
 their origins, the weights depend on distances and rays, the energies on F and on the error of each
 fit), so preprocessing and a static solve of a box 1 km from the origin must give the operators and
 displacements of the box at the origin, up to the rounding of positions there (eps * 1000 m / 0.2 m,
-about 1e-12 relative). Before the thresholds took that rounding into account, the far box was refused
-("rank deficient"), its surface samples got other weights, its error term a spurious rest force of 10 N
-and its static solve stalled.
+about 1e-12 relative). Before the thresholds took that rounding into account and the energies were
+evaluated about the rest state, the far box was refused ("rank deficient"), its surface samples got
+other weights, its error term a spurious rest force of 10 N and its static solve stalled.
 """
 import numpy as np
 import pytest
@@ -64,8 +64,10 @@ def test_far_box_deflects_as_the_box_at_the_origin(formulation):
     s1, u1 = _static(FAR, formulation)
     assert abs(s1.E_gamma - s0.E_gamma).max() <= 1e-9 * abs(s0.E_gamma).max()
     np.testing.assert_allclose(u1, u0, atol=1e-8 * np.abs(u0).max())
-    # the rest state is force-free up to the rounding of the forces
-    assert s1.force_roundoff <= 1e-9 * s1.force_scale
+    # the rest state is force-free (F = I exactly, the error term zero) however far the box stands
+    q0 = s1.q0.reshape(-1)
+    internal = s1.elastic.gradient(q0) + s1.coupling.gradient(q0)
+    assert np.abs(internal).max() <= 1e-12 * s1.force_scale
 
 
 def test_coupling_term_about_the_rest_state_matches_its_gradient_far_away():

@@ -163,6 +163,20 @@ class LinearlyImplicitEuler(Integrator):
 
 
 # ---------------------------------------------------------------------- Newton
+def _residual_noise(gradient, x, fd, gf) -> float:
+    """The round-off of the residual at x [N]: how much it changes when the free DOFs move by a few units in
+    their last place (the true change, stiffness times 1e-16 of the positions, is far smaller). Cancellation
+    in F = I + G Pi u and in the forces G^T P makes it grow with the conditioning of the fits (the teapot:
+    3e-8 N, 30 times 1e-12 of its force scale), so no fixed fraction of a force scale bounds it."""
+    y = x.copy()
+    y[fd] = x[fd] + 4.0 * np.spacing(np.abs(x[fd]) + np.finfo(float).tiny) * np.where(np.arange(fd.size) % 2, 1.0, -1.0)
+    try:
+        g2, _ = gradient(y)
+    except MaterialDomainError:
+        return 0.0
+    return float(np.linalg.norm(g2[fd] - gf))
+
+
 def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step, what, singular_advice,
             line_search=True, project_fallback=True):
     """Minimise ``objective`` over the free DOFs ``fd`` of x (others held), from x.
@@ -185,10 +199,9 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
     gf = g[fd]
     r0 = float(np.linalg.norm(gf))
     ref = r0  # relative to the residual at the start of the step
-    # forces this small are round-off of the stresses: 1e-12 of the force of a unit strain, or ten times the
-    # measured round-off of the forces at rest where cancellation makes that larger
-    floor = max(1e-12 * system.force_scale, 10.0 * system.force_roundoff)
+    floor = 1e-12 * system.force_scale  # forces this small are round-off of the stresses
     e_floor = 1e-12 * system.force_scale * system.length
+    noise = None  # the measured round-off of the residual, once Newton stagnates
     residuals.append(r0)
     f = objective(x)
     it = 0
@@ -196,8 +209,13 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
         r = residuals[-1]
         if r <= tol * ref or r <= 1e-13 * scale or r <= floor:
             break
-        if it >= 2 and r > 0.5 * residuals[-2] and r <= 1e-10 * scale:
-            break  # stagnated within a few digits of the round-off of the forces: as converged as it gets
+        if it >= 2 and r > 0.5 * residuals[-2]:
+            if r <= 1e-10 * scale:
+                break  # stagnated within a few digits of the round-off of the forces: as converged as it gets
+            if noise is None:
+                noise = _residual_noise(gradient, x, fd, gf)
+            if r <= 10.0 * noise:
+                break  # stagnated at the measured round-off of the residual
         if it >= max_iter:
             raise StepError(step, f"{what}: Newton did not converge in {max_iter} iterations (relative residual "
                             f"{r / ref:.3g}, tolerance {tol:g})",

@@ -373,7 +373,7 @@ class Monitor:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             bad = int(np.count_nonzero(~np.isfinite(q)) + np.count_nonzero(~np.isfinite(v)))
             return "nan", f"the state has {bad} non-finite entries"
-        F = self.system.elastic.deformation_gradients(q)
+        F = self.system.elastic.state_gradients(q)
         det = np.linalg.det(F)
         dmin = float(det.min()) if det.size else 1.0
         self.min_det = min(self.min_det, dmin)

@@ -39,10 +39,14 @@ class ElasticTerm(Energy):
     G: (3k, n_z) scalar gradient operator on the coefficients (row ``d k + i`` is d/dX_d at
     point i); Pi: (n_z, N) fitting operator (None: G acts on the control points directly);
     volumes: (k,); assignments: ``[(material, point_indices)]`` covering every point once.
+    q0 (N, 3), optional: the rest control points, where ``F = I`` in exact arithmetic (every fit reproduces
+    the identity map). The state's F is then ``I + G Pi (q - q0)``: the same in exact arithmetic, but the
+    rest state is exactly stress-free and the strain's round-off is relative to the displacement, not to
+    the absolute positions (``G Pi q`` cancels the positions down to the strain).
     """
 
     def __init__(self, G: sp.csr_matrix, Pi: sp.csr_matrix | None, volumes: np.ndarray,
-                 assignments: Sequence[tuple]):
+                 assignments: Sequence[tuple], q0: np.ndarray | None = None):
         self.G = sp.csr_matrix(G, dtype=float)
         self.GT = self.G.T.tocsr()
         self.Pi = sp.csr_matrix(sp.identity(self.G.shape[1]) if Pi is None else Pi, dtype=float)
@@ -54,6 +58,9 @@ class ElasticTerm(Energy):
             raise ValueError(f"G has shape {self.G.shape}, Pi {self.Pi.shape}: G needs 3 rows per point "
                              f"({3 * self.k}) and as many columns as Pi has rows")
         self._Dq: sp.csr_matrix | None = None
+        self.q0 = None if q0 is None else np.asarray(q0, dtype=float).reshape(-1).copy()
+        if self.q0 is not None and self.q0.size != 3 * self.N:
+            raise ValueError(f"q0 has {self.q0.size} entries for {self.N} control points")
         seen = np.zeros(self.k, dtype=np.int64)
         self.assignments = []
         for m, idx in assignments:
@@ -79,16 +86,29 @@ class ElasticTerm(Energy):
 
     # ------------------------------------------------------------------ per point
     def deformation_gradients(self, q: np.ndarray) -> np.ndarray:
-        """(k, 3, 3) ``F[i, c, d]`` at the flat DOFs q."""
+        """(k, 3, 3) ``G Pi q`` as ``F[i, c, d]`` for flat DOFs q (linear in q: also the change of F along a
+        direction q)."""
         D = self.G @ (self.Pi @ np.asarray(q, dtype=float).reshape(-1, 3))  # (3k, 3): [d k + i, c]
         return np.ascontiguousarray(D.reshape(3, self.k, 3).transpose(1, 2, 0))
+
+    def state_gradients(self, q: np.ndarray) -> np.ndarray:
+        """(k, 3, 3) deformation gradients of the state q (flat DOFs): ``I + G Pi (q - q0)`` where the rest
+        state is known, else ``G Pi q``."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if self.q0 is None:
+            return self.deformation_gradients(q)
+        F = self.deformation_gradients(q - self.q0)
+        F[:, 0, 0] += 1.0
+        F[:, 1, 1] += 1.0
+        F[:, 2, 2] += 1.0
+        return F
 
     def evaluate(self, q: np.ndarray, order: int = 2) -> PointValues:
         """psi, P and (order 2) dP/dF at every point, one kernel launch per material; cached for the last q."""
         q = np.asarray(q, dtype=float)
         if self._cache is not None and self._cache_order >= order and np.array_equal(q, self._cache_q):
             return self._cache
-        F = self.deformation_gradients(q)
+        F = self.state_gradients(q)
         out = allocate(self.k, order)
         for m, idx in self.assignments:
             evaluate(m, F, order=order, points=idx, out=out)
@@ -165,12 +185,14 @@ class ElasticTerm(Energy):
 
     def sparse_hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
         """(3N, 3N) sparse Hessian (block products of :class:`~smem_core.energies.ElasticEnergy`)."""
+        q = np.asarray(q, dtype=float).reshape(-1)
         if self._sparse is None:
             from ..kinematics.deformation import expand_gradient
 
+            f0 = None if self.q0 is None else np.tile(np.eye(3).reshape(-1), self.k)  # F = I + G Pi (q - q0)
             self._sparse = ElasticEnergy(expand_gradient(self.Dq), self.volumes,
-                                         [(m, idx) for m, idx in self.assignments])
-        return self._sparse.hessian(np.asarray(q, dtype=float), project)
+                                         [(m, idx) for m, idx in self.assignments], f0=f0)
+        return self._sparse.hessian(q if self.q0 is None else q - self.q0, project)
 
     def sparse_free_hessian(self, q: np.ndarray, free: np.ndarray, project: bool = False) -> sp.csr_matrix:
         """(3n, 3n) CSR Hessian over the DOFs of the control points ``free``: the stencil assembler's

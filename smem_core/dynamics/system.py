@@ -174,7 +174,7 @@ class MechanicalSystem:
         E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
         mass_rho = sp.csr_matrix(dm.Gq.T @ sp.diags(rho * v) @ dm.Gq)
         mass_scalar = sp.csr_matrix(mass_rho + 2.0 * E_mu)
-        elastic = ElasticTerm(dm.G, dm.Pi, v, assignments)
+        elastic = ElasticTerm(dm.G, dm.Pi, v, assignments, q0=dm.q0)
         coupling = QuadraticTerm(2.0 * E_gamma, dm.q0)
         report = {
             "control_points": N, "dofs": 3 * N, "free_dofs": 3 * int(free.size), "fixed_control_points": int(fixed.size),
@@ -215,20 +215,6 @@ class MechanicalSystem:
             for m, idx in self.assignments:
                 E[idx] = float(m.youngs_modulus)
             f = self._cache["force_scale"] = float(E @ v) / self.length
-        return f
-
-    @property
-    def force_roundoff(self) -> float:
-        """The round-off of an internal-force evaluation [N]: the norm over the free DOFs of the elastic and
-        error-term forces at rest, which are zero in exact arithmetic (F = I, every fit exact). Cancellation in
-        ``G Pi q`` of absolute positions makes it far larger than machine epsilon times :attr:`force_scale` on
-        some models (the teapot: 3e-7 N against 950 N); a residual a few times this is as converged as the
-        forces can tell."""
-        f = self._cache.get("force_roundoff")
-        if f is None:
-            q = self.q0.reshape(-1)
-            g = self.elastic.gradient(q) + self.coupling.gradient(q)
-            f = self._cache["force_roundoff"] = float(np.linalg.norm(g[self.free_dofs]))
         return f
 
     @property
