@@ -7,7 +7,7 @@
    (default ``~/.cache/smem``), file ``preprocess/<key>.npz``, the key a hash
    of exactly what preprocessing reads - the geometry stage (and the bytes of
    its model file), the kinematics section, the quadrature stage and the
-   tessellation settings, plus the smem version. A second run that changes
+   tessellation settings, plus the smem version and a digest of its sources. A second run that changes
    only a material, a load, a condition, the integrator or the number of
    steps loads the cache and says so.
 2. **Build** the :class:`~smem_core.dynamics.MechanicalSystem` (materials,
@@ -27,6 +27,8 @@ frames it writes are those an uninterrupted run writes.
 """
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import platform
 import signal
@@ -79,10 +81,25 @@ def _geometry_files(scene: Scene) -> list[str]:
     return [cfg[k] for k, p in cls.params.items() if p.kind == "path" and isinstance(cfg.get(k), str)]
 
 
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """SHA-256 of the Python sources of ``smem_core`` and the built-in plugins, so a cached preprocessing
+    result is never served to other code (an edited checkout as well as another release)."""
+    import smem_plugins
+
+    h = hashlib.sha256()
+    for pkg in (Path(__file__).resolve().parent, Path(smem_plugins.__file__).resolve().parent):
+        for f in sorted(pkg.rglob("*.py")):
+            h.update(f.relative_to(pkg).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def preprocess_inputs(scene: Scene) -> dict:
     """Exactly what preprocessing depends on (the cache key is its hash)."""
     return {
         "smem": __version__,
+        "code": source_digest(),
         "format": FORMAT_VERSION,
         "geometry": scene.get("geometry"),
         "kinematics": scene.get("kinematics"),
