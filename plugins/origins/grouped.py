@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from smem_core.kinematics.fitting import column_floor, monomials, n_monomials
-from smem_core.kinematics.shared_fit import RANK_TOLERANCE, scaled_columns
+from smem_core.kinematics.fitting import column_floor, n_monomials
+from smem_core.kinematics.shared_fit import RANK_TOLERANCE, design_matrix, scaled_columns
 from smem_core.params import Param
 from smem_core.stages.origins import OriginAssignment, OriginStrategy
 
@@ -31,8 +31,7 @@ def fit_ranks(samples, members, order: int, tol: float = RANK_TOLERANCE) -> tupl
     a = np.concatenate([samples[p].weights for p in members])
     c = (a @ pts) / a.sum()
     lo = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
-    phi = np.concatenate([np.ones((pts.shape[0], 1)), monomials((pts - c) / lo, order)], axis=1)
-    B, _ = scaled_columns(np.sqrt(a)[:, None] * phi, column_floor(pts, lo))
+    B, _ = scaled_columns(np.sqrt(a)[:, None] * design_matrix(pts, c, lo, order), column_floor(pts, lo))
 
     def rank(M: np.ndarray) -> int:
         s = np.linalg.svd(M, compute_uv=False)

@@ -97,11 +97,7 @@ class ElasticTerm(Energy):
         q = np.asarray(q, dtype=float).reshape(-1)
         if self.q0 is None:
             return self.deformation_gradients(q)
-        F = self.deformation_gradients(q - self.q0)
-        F[:, 0, 0] += 1.0
-        F[:, 1, 1] += 1.0
-        F[:, 2, 2] += 1.0
-        return F
+        return self.deformation_gradients(q - self.q0) + np.eye(3)
 
     def evaluate(self, q: np.ndarray, order: int = 2) -> PointValues:
         """psi, P and (order 2) dP/dF at every point, one kernel launch per material; cached for the last q."""

@@ -66,6 +66,11 @@ def scaled_columns(B: np.ndarray, floor: float = COLUMN_FLOOR) -> tuple[np.ndarr
     return B * inv, inv
 
 
+def design_matrix(points: np.ndarray, center: np.ndarray, length: float, order: int) -> np.ndarray:
+    """(m, 1 + nm) columns ``1, M((X - center) / length)`` of a shared fit at the points (m, 3)."""
+    return np.concatenate([np.ones((points.shape[0], 1)), monomials((points - center) / length, order)], axis=1)
+
+
 def _tpinv(B: np.ndarray, tol: float) -> tuple[np.ndarray, float, int]:
     """Truncated pseudo-inverse of B (singular values below ``tol`` times the largest dropped), the smallest
     kept singular-value ratio and the number of dropped directions."""
@@ -119,7 +124,7 @@ def _local_residual_map(smp: Samples, blocks, center, lo: float, lq: float, orde
     """
     xq = (smp.points - center) / lq
     Lq, _, _ = _pinv_fit(monomials(xq, order), smp.weights, tol, column_floor(smp.points, lq))
-    phi_o = np.concatenate([np.ones((smp.points.shape[0], 1)), monomials((smp.points - center) / lo, order)], axis=1)
+    phi_o = design_matrix(smp.points, center, lo, order)
     return Lq, Lq @ phi_o
 
 
@@ -160,8 +165,7 @@ def build_shared_fit(
         a = np.concatenate([samples[p].weights for p in members])
         lo = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or float(ell[members].max())
         l_o[o] = lo
-        xi = (pts - centers[o]) / lo
-        phi = np.concatenate([np.ones((pts.shape[0], 1)), monomials(xi, order)], axis=1)
+        phi = design_matrix(pts, centers[o], lo, order)
         Lf, ratios[o], dropped[o], affine_dropped = _affine_safe_fit(phi, a, rank_tolerance, column_floor(pts, lo))
         # affine part must be determined: the constant and the three linear columns kept
         if affine_dropped > 0:
