@@ -117,7 +117,7 @@ def _cmd_info(args) -> int:
         from .scene import load_scene
 
         scene = load_scene(path)
-        model = scene.stage("geometry").load()
+        model = scene.stage("geometry").model()
         info = _model_summary(model)
         info["scene"] = {
             "source": scene.source,

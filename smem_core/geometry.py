@@ -112,6 +112,8 @@ class Model:
     parts: list[Part]
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    #: parts and DOFs before and after ``geometry.refine`` (None: not refined)
+    refinement: dict | None = None
 
     @property
     def n_control_points(self) -> int:

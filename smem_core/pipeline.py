@@ -290,7 +290,7 @@ def build(scene) -> KinematicModel:
     from .scene import load_scene
 
     sc = load_scene(scene)
-    return build_scene_model(sc, sc.stage("geometry").load())
+    return build_scene_model(sc, sc.stage("geometry").model())
 
 
 def build_scene_model(sc, model: Model) -> KinematicModel:

@@ -104,9 +104,9 @@ def test_aligned_quadrature_without_alignment_is_the_raycast_rule_and_integrates
     from smem_plugins.quadrature.raycast import RaycastQuadrature
 
     model = sphere(1.0)
-    plain = RaycastQuadrature(grid=[6, 5], points_per_interval=3).build(model)
-    same = AlignedRaycastQuadrature(grid=[6, 5], points_per_interval=3, transverse_points=1, breakpoints="none",
-                                    align_cells=False).build(model)
+    plain = RaycastQuadrature(grid=[6, 5], points_per_interval=3, axis="x").build(model)
+    same = AlignedRaycastQuadrature(grid=[6, 5], points_per_interval=3, transverse_points=1, breakpoints="none", axis="x",
+                                    align_cells=False, moment_fit=False).build(model)
     np.testing.assert_allclose(same.points, plain.points, atol=1e-14)
     np.testing.assert_allclose(same.volumes, plain.volumes, rtol=1e-13)
     fine = AlignedRaycastQuadrature(grid=[16, 16], points_per_interval=2, transverse_points=2).build(model)

@@ -221,8 +221,11 @@ def test_generator_sources_declare_every_argument():
         assert issubclass(cls, GeometrySource) and cls.kind == "geometry" and cls.doc()
         fn = expected[cls.type]
         names = fn.__code__.co_varnames[: fn.__code__.co_argcount]
-        assert list(cls.params) == list(names)
-        for name, prm in cls.params.items():
+        from smem_core.stages.geometry import SHARED_PARAMS
+
+        own = {k: v for k, v in cls.params.items() if k not in SHARED_PARAMS}
+        assert list(own) == list(names)
+        for name, prm in own.items():
             assert not prm.required and prm.doc
             assert prm.default == pytest.approx(fn.__defaults__[names.index(name)])
         schema = cls.schema()

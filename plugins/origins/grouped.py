@@ -26,18 +26,51 @@ from smem_core.stages.origins import OriginAssignment, OriginStrategy
 
 
 def fit_ranks(samples, members, order: int, tol: float = RANK_TOLERANCE) -> tuple[int, int]:
-    """(rank of the affine columns, rank of all columns) of a shared fit of ``members``' samples."""
+    """(rank of the affine columns, effective rank of all columns) of a shared fit of ``members``' samples.
+
+    The effective rank counts as determined a single undetermined quadratic direction that is an
+    irreducible quadric (:func:`curved_null`): the samples then lie on a curved quadric surface (a
+    cylinder band, a sphere cap), whose own equation no fit on it can see, and the fit drops that
+    direction (a displacement that vanishes on the whole surface). A pair of planes (an L of two flat
+    faces) is reducible and stays undetermined.
+    """
     pts = np.concatenate([samples[p].points for p in members])
     a = np.concatenate([samples[p].weights for p in members])
     c = (a @ pts) / a.sum()
     lo = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
-    B, _ = scaled_columns(np.sqrt(a)[:, None] * design_matrix(pts, c, lo, order), column_floor(pts, lo))
+    B, inv = scaled_columns(np.sqrt(a)[:, None] * design_matrix(pts, c, lo, order), column_floor(pts, lo))
 
-    def rank(M: np.ndarray) -> int:
-        s = np.linalg.svd(M, compute_uv=False)
-        return int(np.count_nonzero(s > tol * s[0])) if s.size and s[0] > 0 else 0
+    def svd(M: np.ndarray):
+        _, s, Vt = np.linalg.svd(M, full_matrices=False)
+        r = int(np.count_nonzero(s > tol * s[0])) if s.size and s[0] > 0 else 0
+        return r, Vt
 
-    return rank(B[:, :4]), rank(B)
+    r_aff, _ = svd(B[:, :4])
+    r_all, Vt = svd(B)
+    if order >= 2 and r_aff == 4 and r_all == B.shape[1] - 1 and np.all(inv > 0):
+        if curved_null(inv * Vt[-1]):
+            r_all += 1
+    return r_aff, r_all
+
+
+def curved_null(coef: np.ndarray, tol: float = 1e-6) -> bool:
+    """Whether the quadric ``coef . [1, xi, xi^2 monomials]`` = 0 (10 coefficients in the order of
+    :func:`~smem_core.kinematics.fitting.monomials`) is irreducible: its symmetric 4 x 4 homogeneous matrix
+    has rank >= 3 (a cylinder, cone, sphere or other curved quadric; a plane pair has rank 2)."""
+    from smem_core.kinematics.fitting import _QUADRATIC
+
+    Q = np.zeros((4, 4))
+    Q[0, 0] = coef[0]
+    for d in range(3):
+        Q[0, d + 1] = Q[d + 1, 0] = 0.5 * coef[1 + d]
+    for j, (p, q) in enumerate(_QUADRATIC):
+        if p == q:
+            Q[p + 1, p + 1] += coef[4 + j]
+        else:
+            Q[p + 1, q + 1] += 0.5 * coef[4 + j]
+            Q[q + 1, p + 1] += 0.5 * coef[4 + j]
+    ev = np.abs(np.linalg.eigvalsh(Q))
+    return bool(ev.max() > 0 and np.count_nonzero(ev > tol * ev.max()) >= 3)
 
 
 def _tie(x: float) -> float:

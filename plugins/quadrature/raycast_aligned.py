@@ -35,6 +35,7 @@ from smem_core.errors import SmemError
 from smem_core.params import Param, fill_defaults
 from smem_core.stages.quadrature import QuadratureRule, VolumeQuadrature, empty_quadrature_error
 
+from .moments import fit_volumes
 from .raycast import GRID_SCHEMA, RAY_INSIDE_PARAMS, RayGrid, cast_intervals, caster_for, choose_axis, interval_rule
 
 
@@ -75,17 +76,56 @@ def split_intervals(a: np.ndarray, b: np.ndarray, breaks: np.ndarray, tol: float
     return np.concatenate(owner), np.concatenate(lo), np.concatenate(hi)
 
 
-def cell_edges(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: float) -> np.ndarray:
+def cell_edges(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: float,
+               per_piece: int = 1) -> np.ndarray:
     """Edges of ``n`` cells over [lo, hi]; with ``breaks``, every break inside is an edge and the
-    cells are spread over the pieces in proportion to their lengths (at least one per piece)."""
+    cells are spread over the pieces in proportion to their lengths (at least ``per_piece`` each)."""
     if breaks is None:
         return np.linspace(lo, hi, n + 1)
     inner = breaks[(breaks > lo + tol) & (breaks < hi - tol)]
     pieces = np.concatenate([[lo], inner, [hi]])
     lengths = np.diff(pieces)
-    counts = np.maximum(1, np.round(n * lengths / (hi - lo)).astype(int))
+    counts = np.maximum(int(per_piece), np.round(n * lengths / (hi - lo)).astype(int))
     edges = [np.linspace(pieces[i], pieces[i + 1], counts[i] + 1)[:-1] for i in range(lengths.size)]
     return np.concatenate(edges + [[hi]])
+
+
+#: a surface whose normal is within this cosine of perpendicular to the rays runs along them
+GRAZING_COS = 0.05
+
+
+def grazing_areas(model, tol: float) -> np.ndarray:
+    """(3,) per ray axis, the surface area [length^2] that runs along the rays (``|n . axis| <``
+    :data:`GRAZING_COS`), leaving out planar parts perpendicular to a transverse axis (their edges lie on
+    aligned cell edges).
+
+    Rays along a wall see a chord length that jumps from zero to the wall's length at the wall: the
+    cross-section integrand is an indicator there, which a tensor Gauss rule over cells integrates
+    at first order (a cylinder cast along its axis: +3.5 % in volume). Rays across the wall see a
+    chord that falls to zero like a square root. The best axis has the least such area.
+    """
+    out = np.zeros(3)
+    for part in model.parts:
+        s = part.sample("gauss_legendre", 1)
+        n = s.normals
+        box = part.bounding_box()
+        for axis in range(3):
+            along = np.abs(n[:, axis]) < GRAZING_COS
+            flat = [b for b in range(3) if b != axis and box[1, b] - box[0, b] <= tol]
+            if flat:
+                continue
+            out[axis] += float(s.weights[along].sum())
+    return out
+
+
+def auto_axis(model, box: np.ndarray, tol: float) -> tuple[int, dict]:
+    """The ray axis with the least grazing area (:func:`grazing_areas`); ties (within 1 % of the total area)
+    go to the longest extent of the box. Returns the axis and the areas (for the report)."""
+    g = grazing_areas(model, tol)
+    total = sum(float(p.sample("gauss_legendre", 1).weights.sum()) for p in model.parts) or 1.0
+    ext = np.asarray(box[1] - box[0], dtype=float)
+    best = min(range(3), key=lambda a: (round(g[a] / (0.01 * total)), -ext[a], a))
+    return int(best), {"grazing_area": [float(x) for x in g]}
 
 
 class AlignedRaycastQuadrature(QuadratureRule):
@@ -106,8 +146,15 @@ class AlignedRaycastQuadrature(QuadratureRule):
                              "transverse axes", default=True),
         "min_segment": Param("number", "breakpoints closer than this fraction of the model's bounding-box "
                              "diagonal are merged", default=1e-3, exclusive_minimum=0, maximum=0.5),
-        "axis": Param("string", "ray direction; auto: the longest extent of the bounding box",
-                      default="auto", choices=("auto", "x", "y", "z")),
+        "cells_per_piece": Param("integer", "with align_cells: at least this many cells between two "
+                                 "neighbouring part-box planes", default=2, minimum=1, maximum=64),
+        "axis": Param("string", "ray direction; auto: the axis along which the least surface runs parallel to "
+                      "the rays (a cylinder is cast across, not along its axis), ties going to the longest "
+                      "extent of the bounding box", default="auto", choices=("auto", "x", "y", "z")),
+        "moment_fit": Param("boolean", "correct the volumes (least change) so that volume, centroid and "
+                            "inertia are those of the solid bounded by the surface (divergence theorem); "
+                            "skipped, and reported, where the surface is open or overlaps itself",
+                            default=True),
         **RAY_INSIDE_PARAMS,
     }
 
@@ -116,7 +163,6 @@ class AlignedRaycastQuadrature(QuadratureRule):
         t_start = time.perf_counter()
         caster, mesh = caster_for(model, caster, context)
         box = np.asarray(caster.box, dtype=float)
-        axis = choose_axis(box, cfg["axis"])
         try:
             shape = tuple(int(n) for n in cfg["grid"])
         except (TypeError, ValueError):
@@ -125,12 +171,18 @@ class AlignedRaycastQuadrature(QuadratureRule):
             raise SmemError(f'quadrature "raycast_aligned": grid must be two integers >= 1, got {cfg["grid"]!r}')
         diag = float(np.linalg.norm(box[1] - box[0])) or 1.0
         tol = float(cfg["min_segment"]) * diag
+        axis_info: dict = {}
+        if cfg["axis"] == "auto":
+            axis, axis_info = auto_axis(model, box, tol)
+        else:
+            axis = choose_axis(box, cfg["axis"])
         cut = cfg["breakpoints"] == "part_boxes"
         a1, a2 = (axis + 1) % 3, (axis + 2) % 3
+        per = int(cfg["cells_per_piece"])
         e1 = cell_edges(box[0, a1], box[1, a1], shape[0], part_breakpoints(model, a1, tol)
-                        if cut and cfg["align_cells"] else None, tol)
+                        if cut and cfg["align_cells"] else None, tol, per)
         e2 = cell_edges(box[0, a2], box[1, a2], shape[1], part_breakpoints(model, a2, tol)
-                        if cut and cfg["align_cells"] else None, tol)
+                        if cut and cfg["align_cells"] else None, tol, per)
         nt = int(cfg["transverse_points"])
         gx, gw = interval_rule("gauss_legendre", nt)
         c1 = (e1[:-1, None] + np.diff(e1)[:, None] * gx[None, :]).ravel()
@@ -158,10 +210,18 @@ class AlignedRaycastQuadrature(QuadratureRule):
         pts[:, axis] += t
         if len(vol) == 0:
             raise empty_quadrature_error("raycast_aligned", f"{stats['rays']} rays, {stats['hits']} hits")
+        fit_info: dict = {"moment_fit": "off"}
+        if cfg["moment_fit"]:
+            if stats["unmatched_rays"]:
+                fit_info = {"moment_fit": "skipped", "reason": f"{stats['unmatched_rays']} rays do not close "
+                            "(an open model)"}
+            else:
+                vol, fit_info = fit_volumes(pts, vol, model)
         report = {"type": self.type, "axis": "xyz"[axis], "grid": list(shape), "cells": [int(e1.size - 1),
                   int(e2.size - 1)], "transverse_points": nt, "points_per_interval": int(len(x)),
                   "breakpoints": cfg["breakpoints"], "pieces": int(lo.size),
                   "inside_rule": cfg["inside_rule"], "refine": int(cfg["refine"]), **stats,
+                  "cells_per_piece": per, **axis_info, **fit_info,
                   "points": int(len(vol)), "total_volume": float(vol.sum()),
                   "time_s": time.perf_counter() - t_start}
         return VolumeQuadrature(points=pts, volumes=vol, report=report)

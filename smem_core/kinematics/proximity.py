@@ -272,7 +272,10 @@ def proximity(
     self_first = np.zeros(n, dtype=bool)
     if cast.size:
         tmin = RAY_TMIN * rest.size
-        t, hp, tri = rest.caster.first_hit(Y[cast], u[cast], t_min=tmin, exclude_part=part[cast],
+        # the ray starts from the tessellation's closest point, not the refined one: on a curved rim that a
+        # neighbour shares, the exact point lies outside the neighbour's polygon, and a ray from it would
+        # cross that polygon at once (h ~ 0: the parts would not blend across their common edge)
+        t, hp, tri = rest.caster.first_hit(tess_closest[cast], u[cast], t_min=tmin, exclude_part=part[cast],
                                            t_max=float(hit_limit))
         hit[cast] = t
         hit_tri[cast] = tri

@@ -136,6 +136,19 @@ class NurbsSurface(Part):
             )
         return NurbsSurface(self._degrees, self._knots, pts.reshape(nu, nv, 3), self._weights, self.name)
 
+    def split(self, nu: int, nv: int) -> list["NurbsSurface"]:
+        """The surface cut into ``nu x nv`` exact pieces of equal parameter length (knot insertion),
+        named ``<name>[i,j]``, row-major in (i, j) (:mod:`.refine`)."""
+        from .refine import split_part
+
+        return split_part(self, int(nu), int(nv))
+
+    def iso_lengths(self) -> tuple[float, float]:
+        """(longest u iso-curve, longest v iso-curve) [model length] (:func:`.refine.iso_lengths`)."""
+        from .refine import iso_lengths
+
+        return iso_lengths(self)
+
     def describe(self) -> dict:
         """JSON-ready summary of the surface."""
         su, sv = self.spans()
