@@ -1,6 +1,6 @@
 """Per-step time of the linearly implicit Euler integrator (neo-Hookean, quadratic fits).
 
-Two models, sized like the paper's Table 1 rows (DESIGN.md section 8): about
+Two models, sized like the paper's Table 1 rows (docs/design.md section 13): about
 650 DOFs (the Rocket, 648: 1.26 s per step soft) and about 3,600 DOFs (the
 Astronaut, 3609: 14.1 s per step). Both are cantilevers of unjoined slabs of
 biquadratic patches (``slab_beam``), clamped at x = 0, falling under gravity,

@@ -1,6 +1,6 @@
 """Preprocessing: from a scene (or a model and stage objects) to a :class:`KinematicModel`.
 
-Steps (DESIGN.md section 2), each timed: surface samples; tessellation and
+Steps (docs/design.md section 2), each timed: surface samples; tessellation and
 BVH; volume quadrature; blending weights (and their gradients) at the
 quadrature points; deformation origins; the fitting operator ``Pi``; the
 deformation operators ``Gamma`` and ``G`` at the quadrature points.

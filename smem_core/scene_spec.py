@@ -111,7 +111,7 @@ SECTION_DOCS = {
     "kinematics": "the shape-matching kinematics: fit order, samples, weights and origins",
     "kinematics.samples": "surface samples used for fitting and area integrals",
     "tessellation": "triangle meshes of the parts, used for ray casting and output",
-    "coupling": "the error term that couples the parts' fits to their surfaces (DESIGN.md section 6)",
+    "coupling": "the error term that couples the parts' fits to their surfaces (docs/design.md section 10.2)",
 }
 
 

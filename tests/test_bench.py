@@ -1,7 +1,7 @@
 """The benchmark harness: sweeps, suites, Pareto fronts, errors against references, result files.
 
 These tests check what the harness computes and writes, never how long
-anything takes (STYLE.md item 15).
+anything takes (benchmarks/README.md).
 """
 import csv
 import json
@@ -288,7 +288,7 @@ def test_patch_test_and_baseline_weights_on_a_small_box(tmp_path):
     assert lin["status"] == qp["status"] == "ok"
     # the closed form reproduces affine motions exactly (exact answer 0: round-off only)
     assert lin["errors"]["patch_position"] < 1e-12 and lin["errors"]["patch_gradient"] < 1e-10
-    # the baseline is its own partner; the QP's KKT point is the closed form (DESIGN.md section 4)
+    # the baseline is its own partner; the QP's KKT point is the closed form (docs/design.md section 6)
     assert lin["errors"]["weights"] == 0.0
     assert qp["errors"]["weights"] < 1e-8
     assert qp["ratio"]["baseline"] == lin["label"]
@@ -323,7 +323,7 @@ def test_peer_rows_and_their_errors(tmp_path):
     peers = result["peers"]
     assert [p["label"] for p in peers] == ["FEM P2 10x1x1", "FEM P2 20x2x2", "FEM P1 10x1x1"]
     for p in peers:
-        # the DESIGN.md beam: its reference is the converged 14.722 mm
+        # the reference beam of docs/design.md: its reference is the converged 14.722 mm
         assert p["errors"]["tip_deflection"] == pytest.approx(abs(p["values"]["tip_deflection"] - 0.014722) / 0.014722)
     # the refined P2 mesh is more accurate; locking P1 is the worst
     errs = [p["error"] for p in peers]

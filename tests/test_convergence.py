@@ -141,7 +141,7 @@ def _scene_tip_error(slabs: int, fit: str = "shared") -> float:
 
 def test_the_convergent_formulation_is_selectable_from_a_scene():
     # the same formulation through kinematics.fit = shared, origins box_cells, coupling.error = own:
-    # from the stiff side, decreasing, within 5 % at 34 parts (3-D reference 14.722 mm, DESIGN.md 8)
+    # from the stiff side, decreasing, within 5 % at 34 parts (3-D reference 14.722 mm, docs/design.md section 13)
     e4, e8 = _scene_tip_error(4), _scene_tip_error(8)
     assert e4 < e8 < 0 and abs(e8) < 0.05
 

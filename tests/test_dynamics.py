@@ -1,4 +1,4 @@
-"""Mass, error term, energies, loads and constraints of the mechanical system (DESIGN.md section 6).
+"""Mass, error term, energies, loads and constraints of the mechanical system (docs/design.md section 10).
 
 Every check compares with mathematics: the quadratic forms against their
 definitions through the kinematic model's own operators, conservation of
@@ -67,7 +67,7 @@ def test_discretisation_round_trips_through_a_file(km, tmp_path):
 
 
 def test_mass_matrix_is_the_quadrature_of_rho_x_dot_squared(km):
-    # M_rho = P^T diag(rho v (x) 1_3) P with P = position_operator (DESIGN.md section 6), plus 2 E_mu
+    # M_rho = P^T diag(rho v (x) 1_3) P with P = position_operator (docs/design.md section 10.1), plus 2 E_mu
     disc = Discretisation.from_kinematic_model(km)
     system = _system(disc, {"type": "linear", "youngs_modulus": 1e6, "density": 1234.0})
     P = km.position_operator()
@@ -107,7 +107,7 @@ def test_error_term_vanishes_on_affine_motions_and_only_there():
 
 
 def test_coupling_coefficients_are_unit_consistent():
-    # gamma = kappa E / l, mu_E = kappa_m rho l (DESIGN.md section 6)
+    # gamma = kappa E / l, mu_E = kappa_m rho l (docs/design.md section 10.2)
     disc = small_discretisation()
     s = _system(disc, {"type": "linear", "youngs_modulus": 2e6, "density": 500.0}, kappa=0.7, kappa_mass=0.2)
     np.testing.assert_allclose(s.gamma, 0.7 * 2e6 / s.length, rtol=1e-14)
@@ -288,7 +288,7 @@ def test_length_unit_scales_the_motion_exactly(tmp_path, monkeypatch):
 
 def test_consistent_units_give_the_same_motion_scaled():
     # unit covariance of the mechanics itself: lengths x s, E x 1/s, rho x 1/s^3, g x s (kg, s kept) must give
-    # q x s; a coefficient such as "gamma = E" (not kappa E / l) would break it (DESIGN.md section 6)
+    # q x s; a coefficient such as "gamma = E" (not kappa E / l) would break it (docs/design.md section 12)
     disc = small_discretisation()
     s_ = 1000.0
     from dataclasses import replace

@@ -1,4 +1,4 @@
-"""Beams: the cantilever against its analytic references, and the 360-degree twist (DESIGN.md section 8)."""
+"""Beams: the cantilever against its analytic references, and the 360-degree twist (docs/design.md section 13)."""
 import json
 from pathlib import Path
 
@@ -11,7 +11,7 @@ from smem_core.scene import load_scene
 from smem_core.simulation import build_system, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-#: converged 3-D linear-elastic tip deflection of the cantilever at E = 1e8 Pa [m] (DESIGN.md section 8)
+#: converged 3-D linear-elastic tip deflection of the cantilever at E = 1e8 Pa [m] (docs/design.md section 13)
 TIP_3D = 14.722e-3
 
 
@@ -47,7 +47,7 @@ def _static_tip(data) -> tuple[float, object]:
 
 
 def test_cantilever_tip_deflection_is_within_25_percent_of_the_3d_reference():
-    # the scene's own discretisation, solved statically: a sanity bound on the method (DESIGN.md sections 8, 10)
+    # the scene's own discretisation, solved statically: a sanity bound on the method (docs/design.md section 13, docs/convergence.md)
     tip, _ = _static_tip(_cantilever())
     assert abs(tip - TIP_3D) <= 0.25 * TIP_3D, f"tip {1e3 * tip:.3f} mm, reference {1e3 * TIP_3D:.3f} mm"
 

@@ -3,7 +3,7 @@
 Expected values come from arithmetic on the textbook formulas (stated next to
 each), from an independent 1-D Timoshenko finite-element model, from numerical
 integration over the profiles of solids of revolution (scipy), and from the
-converged 3-D deflection of DESIGN.md section 8.
+converged 3-D deflection of docs/design.md section 13.
 """
 import math
 
@@ -24,7 +24,7 @@ BEAM = Cantilever()  # L = 1, 0.1 x 0.1, E = 1e8, nu = 0.3, rho = 1000, g = 9.8
 def test_euler_bernoulli_numbers_of_the_design_beam():
     # q = rho g A = 1000 * 9.8 * 0.01 = 98 N/m; I = 0.1^4 / 12; w = q L^4 / (8 E I) = 98 / 6666.67 = 14.700 mm
     assert BEAM.euler_bernoulli_tip_deflection() == pytest.approx(0.014700, abs=5e-7)
-    # f1 = 1.87510407^2 / (2 pi) * sqrt(E I / (rho A)) = 0.5595927 * 9.1287093 = 5.10835 Hz (5.1084 in DESIGN.md)
+    # f1 = 1.87510407^2 / (2 pi) * sqrt(E I / (rho A)) = 0.5595927 * 9.1287093 = 5.10835 Hz (Euler-Bernoulli)
     assert BEAM.euler_bernoulli_frequency() == pytest.approx(5.10835, abs=5e-6)
 
 
@@ -96,7 +96,7 @@ def p2_modest():
 
 
 def test_p2_on_a_modest_mesh_is_close_to_the_converged_deflection(p2_modest):
-    # DESIGN.md section 8: 14.722 mm converged (P2 refined to 140k unknowns and extrapolated)
+    # docs/design.md section 13: 14.722 mm converged (P2 refined to 140k unknowns and extrapolated)
     assert p2_modest.tetrahedra == 6 * 20 * 2 * 2
     assert p2_modest.tip_deflection == pytest.approx(references.DESIGN_TIP_DEFLECTION, rel=0.015)
     # and it is below it: a conforming displacement method is too stiff
@@ -110,7 +110,7 @@ def test_p1_is_stiffer_than_p2(p2_modest):
     assert p1.tetrahedra == 1080
     assert p1.tip_deflection < p2_modest.tip_deflection
     assert p1.first_frequency > p2_modest.first_frequency
-    # DESIGN.md section 8: linear tetrahedra lock, 62 % of the deflection at 1,080 tetrahedra
+    # docs/design.md section 13: linear tetrahedra lock, 62 % of the deflection at 1,080 tetrahedra
     assert p1.tip_deflection / references.DESIGN_TIP_DEFLECTION == pytest.approx(0.62, abs=0.01)
 
 

@@ -88,7 +88,7 @@ def test_affine_motion_is_reproduced_exactly(order, name):
 
 
 def test_pi_equals_level_by_level_least_squares():
-    # reference: the hierarchy of DESIGN 3.1 solved densely with numpy's lstsq per part and level:
+    # reference: the hierarchy of docs/design.md section 8 solved densely with numpy's lstsq per part and level:
     # t_o = area centroid of the origin's deformed samples; the linear level fits b - t_o; the
     # quadratic level fits the residual of the linear fit; weights: sqrt of the sample areas
     model = gen.slab_beam(slabs=2, degree=2)
@@ -160,7 +160,7 @@ def test_planar_part_with_its_own_origin_is_rank_deficient():
 
 
 def test_pi_structure_couples_only_parts_that_share_an_origin():
-    # column blocks of parts with another origin stay empty (DESIGN 7: Pi couples only shared origins)
+    # column blocks of parts with another origin stay empty (Pi couples only parts that share an origin)
     model = gen.slab_beam(slabs=2, degree=1)
     samples = model_samples(model)
     po = np.array([0, 0, 0, 0, 1, 1, 1, 1, 0, 1])

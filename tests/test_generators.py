@@ -138,7 +138,7 @@ def test_sphere_tessellation_encloses_nearly_the_sphere_volume():
 
 # --------------------------------------------------------------- slab beam
 def test_slab_beam_layout():
-    # DESIGN.md section 10: N slabs -> 4 N side faces + 2 end caps
+    # docs/convergence.md, "Setup": N slabs -> 4 N side faces + 2 end caps
     for slabs, degree in ((8, 1), (3, 2)):
         m = gen.slab_beam(slabs=slabs, degree=degree)
         assert len(m.parts) == 4 * slabs + 2

@@ -1,4 +1,4 @@
-"""Every scene in scenes/ validates, documents itself, and runs a few steps (STYLE.md item 14)."""
+"""Every scene in scenes/ validates, documents itself, and runs a few steps."""
 import json
 from pathlib import Path
 

@@ -1,6 +1,6 @@
 """Shared pieces of the cantilever convergence study (docs/convergence.md).
 
-The cantilever of DESIGN.md section 8: L = 1 m, 0.1 x 0.1 m section, clamped at x = 0
+The reference cantilever of docs/design.md section 13: L = 1 m, 0.1 x 0.1 m section, clamped at x = 0
 (every control point with x = 0 pinned), rho = 1000 kg/m^3, g = 9.8 m/s^2 along -y,
 E = 1e8 Pa, nu = 0.3; converged 3-D linear-elastic tip deflection 14.722 mm.
 
@@ -31,14 +31,14 @@ from smem_core.kinematics.deformation import operators
 from smem_core.pipeline import build_from_parts
 from smem_core.stages.origins import OriginAssignment, OriginStrategy
 
-REF_TIP = 14.722e-3  # m, converged 3-D reference (DESIGN.md section 8)
+REF_TIP = 14.722e-3  # m, converged 3-D reference (docs/design.md section 13)
 E_MOD, NU, RHO, G_ACC = 1e8, 0.3, 1000.0, 9.8
 L, W, H = 1.0, 0.1, 0.1
 
 
 class SlabOrigins(OriginStrategy):
     """One origin per slab of a :func:`slab_beam` (parts named ``slab{k}_...``); the end caps join
-    the first and last slab. Study-only strategy (the prototype of DESIGN.md section 10)."""
+    the first and last slab. Study-only strategy (the study's first dense prototype, docs/convergence.md)."""
 
     type = "study_per_slab"
     params: dict = {}

@@ -63,7 +63,7 @@ from smem_core.stages.weighting import WeightingScheme  # noqa: E402
 
 SCENES = ("cantilever", "twist", "teapot_hang", "mug", "cross", "nested", "teapot")
 SMOOTH = {"type": "raycast_smooth", "cutoff_scale": 1.0, "threshold": 0.0}
-REF_TIP = 14.722e-3  # m, 3-D reference of the slab cantilever (DESIGN.md section 8)
+REF_TIP = 14.722e-3  # m, 3-D reference of the slab cantilever (docs/design.md section 13)
 RNG_SEED = 7
 
 

@@ -44,7 +44,7 @@ def aligned(level: str, slabs: int) -> object:
 
 
 def gauss_slab(level: str, slabs: int) -> object:
-    """The prototype's rule (DESIGN.md section 10): a tensor Gauss rule per slab, A = 4^3, B = 8^3."""
+    """The first dense prototype's rule (docs/convergence.md, "Quadrature levels"): a tensor Gauss rule per slab, A = 4^3, B = 8^3."""
     from smem_plugins.quadrature.raycast_aligned import AlignedRaycastQuadrature
 
     n = 4 if level == "A" else 8
@@ -63,7 +63,7 @@ def box_cells():
     return BoxCellOrigins(tolerance=1e-6)
 
 
-#: the paper's formulation as the prototype of DESIGN.md section 10 ran it
+#: the paper's formulation as the study's first dense prototype ran it
 PAPER = dict(degree=2, order=2, weighting=LINEAR, origins="slab", weight_gradients=True, fit="part",
              quad="raycast", solve=dict(error="blend", clamp="surface", gamma_length="model"))
 #: the convergent formulation found here

@@ -184,7 +184,7 @@ _AXES = {"x": 0, "y": 1, "z": 2}
 
 def slab_beam(length: float = 1.0, width: float = 0.1, height: float = 0.1, slabs: int = 8, degree: int = 1,
               axis: str = "x") -> Model:
-    """A beam from 0 to ``length`` along ``axis``, cut into ``slabs`` unjoined slabs (DESIGN.md section 10).
+    """A beam from 0 to ``length`` along ``axis``, cut into ``slabs`` unjoined slabs (docs/convergence.md, "Setup").
 
     Cross-section: ``[-width/2, width/2]`` along the next axis (cyclic: x -> y
     -> z -> x) and ``[-height/2, height/2]`` along the one after. Parts: the

@@ -1,4 +1,4 @@
-"""Deformation-origin strategies (DESIGN.md section 3.2).
+"""Deformation-origin strategies (docs/design.md section 7).
 
 * ``flow``: the final paper's assignment. Quadrature points are grouped by the
   set of parts with non-zero weight; each group is a candidate origin; every

@@ -3,7 +3,7 @@
 Solved with qpsolvers' proxqp backend. The independent per-point QPs are
 stacked block-diagonally, ``batch`` points per solver call (``batch = 1``: one
 call per point, as the paper). Its KKT point is ``theta / sum theta`` with no
-bound active (DESIGN.md section 4), so the gradients are those of the closed
+bound active (docs/design.md section 6), so the gradients are those of the closed
 form; the tests check the QP values against it. This scheme is the base for
 weightings with extra constraints; scenes use ``raycast_linear`` by default,
 which is orders of magnitude faster.

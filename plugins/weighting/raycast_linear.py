@@ -1,7 +1,7 @@
 """The paper's blending weights: a linear ramp in the ray-cast distance, closed-form normalisation.
 
 ``theta_p = clamp(1 - d_p / min(h_p, alpha), 0, 1)`` and ``w = theta / sum theta``
-(the exact solution of the paper's QP, DESIGN.md section 4).
+(the exact solution of the paper's QP, docs/design.md section 6).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Smooth ray-cast blending weights: a smoothstep ramp and a smooth minimum (DESIGN.md section 4).
+"""Smooth ray-cast blending weights: a smoothstep ramp and a smooth minimum (docs/design.md section 6).
 
 ``theta_p = 1 - smoothstep(d_p / m_p)`` with ``smoothstep(t) = 3 t^2 - 2 t^3`` on [0, 1]
 and ``m_p = smin(h_p, alpha)``, a C1 polynomial smooth minimum over a band of

@@ -164,7 +164,7 @@ class CantileverReference(Reference):
     """The cantilever of each configuration's scene (:meth:`Cantilever.from_scene`).
 
     Config keys ``tip_deflection`` and ``first_frequency`` pick the reference value: a number,
-    ``"design"`` (the converged 3-D values of DESIGN.md section 8; the default for that beam),
+    ``"design"`` (the converged 3-D values of docs/design.md section 13; the default for that beam),
     ``"timoshenko"``, ``"euler_bernoulli"`` or ``"peer"`` (the in-run FEM P2 extrapolation,
     set by the harness; the default for other beams). With ``twist_angle`` [rad], ``twist_energy``
     is referenced too: ``"saint_venant"`` (free-warping torsion, the default), ``"peer"`` (the in-run
@@ -195,7 +195,7 @@ class CantileverReference(Reference):
         }[key]
         if choice == "design":
             if not beam.is_design_beam():
-                raise SmemError(f"reference {key}: 'design' holds for the DESIGN.md beam only; use 'peer' or "
+                raise SmemError(f"reference {key}: 'design' holds for the reference cantilever of docs/design.md only; use 'peer' or "
                                 "'timoshenko'")
             return references.DESIGN_TIP_DEFLECTION if key == "tip_deflection" else references.DESIGN_FIRST_FREQUENCY
         if choice == "peer":

@@ -40,7 +40,7 @@ For every scene (default: ``scenes/*.json``):
    The step time that :func:`simulate` itself measures (``summary.json``'s
    ``step_times_s``) is reported next to the stages' sum.
 
-2. **Skip report.** For each scene, each skip the design plans (DESIGN.md section 7)
+2. **Skip report.** For each scene, each skip of docs/design.md section 14
    is measured by running with and without it, in the same process:
 
    - ``preprocessing_cache``: the preprocessing with an empty cache folder, then again (served

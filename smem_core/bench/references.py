@@ -29,7 +29,7 @@ import scipy.optimize
 #: first root of ``cos(x) cosh(x) = -1`` (clamped-free beam)
 BETA1_L = 1.8751040687119611
 
-#: 3-D linear-elastic tip deflection of the DESIGN.md section 8 cantilever at E = 1e8 Pa
+#: 3-D linear-elastic tip deflection of the reference cantilever (docs/design.md section 13) at E = 1e8 Pa
 #: (quadratic tetrahedra, refined and extrapolated) [m]
 DESIGN_TIP_DEFLECTION = 0.014722
 #: its first bending frequency [Hz]
@@ -42,7 +42,7 @@ class Cantilever:
 
     width: section size along y (the bending direction) [m]; height: along z [m];
     youngs_modulus [Pa], poisson_ratio, density [kg/m^3], gravity: |g| [m/s^2].
-    Defaults: the DESIGN.md section 8 beam (E = 1e8 Pa).
+    Defaults: the reference beam of docs/design.md section 13 (E = 1e8 Pa).
     """
 
     length: float = 1.0
@@ -176,7 +176,7 @@ class Cantilever:
         }
 
     def is_design_beam(self) -> bool:
-        """True for the DESIGN.md section 8 beam at E = 1e8 Pa (whose 3-D converged values are known)."""
+        """True for the reference beam of docs/design.md section 13 at E = 1e8 Pa (whose 3-D converged values are known)."""
         ref = Cantilever()
         return all(math.isclose(getattr(self, k), getattr(ref, k), rel_tol=1e-12) for k in asdict(ref))
 

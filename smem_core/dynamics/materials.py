@@ -1,4 +1,4 @@
-"""Which material each quadrature point is made of (per-part materials, DESIGN.md section 6).
+"""Which material each quadrature point is made of (per-part materials, docs/design.md section 10.3).
 
 A material names its parts (``"parts": "all"`` or a list of indices or
 names). A quadrature point belongs to the region of a material with a part

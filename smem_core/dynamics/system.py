@@ -1,4 +1,4 @@
-"""The mechanical system of one scene: mass, energies, loads and constraints (DESIGN.md section 6).
+"""The mechanical system of one scene: mass, energies, loads and constraints (docs/design.md section 10).
 
 With control points ``Q`` (N, 3) (flat ``q = Q.reshape(-1)``), all in metres:
 
@@ -18,7 +18,7 @@ With control points ``Q`` (N, 3) (flat ``q = Q.reshape(-1)``), all in metres:
   eliminated; the free control points are the unknowns.
 
 The system is built once (:meth:`MechanicalSystem.build`) and not changed by
-the integrators (STYLE.md item 8); it caches what does not depend on the
+the integrators; it caches what does not depend on the
 state (constant stiffness of linear materials, reduced mass matrices).
 """
 from __future__ import annotations

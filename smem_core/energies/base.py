@@ -1,6 +1,6 @@
 """Energies as objects: value, gradient and (optionally PSD-projected) Hessian of the DOFs.
 
-An integrator sums energy terms (STYLE.md item 9); a Newton loop is a line
+An integrator sums energy terms; a Newton loop is a line
 search over their sum. The DOF vector ``q`` is flat, shape (n,) with
 ``n = 3 N``: the N control points stacked, x, y, z interleaved
 (``q.reshape(N, 3)`` gives the points), in model length units. Energies are in

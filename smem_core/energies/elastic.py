@@ -1,4 +1,4 @@
-"""The elastic energy ``V(q) = sum_k v_k psi(F_k)`` over quadrature points (DESIGN.md section 6).
+"""The elastic energy ``V(q) = sum_k v_k psi(F_k)`` over quadrature points (docs/design.md section 10.3).
 
 The deformation gradients are linear in the DOFs: ``vec(F) = Fop q + f0``
 with ``Fop`` (9k, n) sparse and ``f0`` (9k,), row ``9 p + 3 i + j`` giving

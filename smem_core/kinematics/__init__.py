@@ -1,4 +1,4 @@
-"""The kinematics of the Shape Matching Element Method (DESIGN.md sections 3, 4 and 6).
+"""The kinematics of the Shape Matching Element Method (docs/design.md sections 6 to 9).
 
 - :mod:`.weights`: sparse blending weights and the math every weighting scheme shares
 - :mod:`.proximity`: closest points and ray distances between rest points and parts

@@ -1,4 +1,4 @@
-"""The deformation map ``x(X) = Gamma(X) Z`` and its gradient ``F(X) = G(X) Z`` (DESIGN.md section 6).
+"""The deformation map ``x(X) = Gamma(X) Z`` and its gradient ``F(X) = G(X) Z`` (docs/design.md section 9).
 
 With blending weights ``w_p`` and the fits of :mod:`.fitting`::
 

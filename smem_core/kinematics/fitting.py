@@ -1,6 +1,6 @@
 """Shape-matching fits: the sparse operator ``Pi`` from control points to polynomial coefficients.
 
-DESIGN.md section 3.1. Part ``p`` with origin ``o = o(p)`` has local
+docs/design.md section 8. Part ``p`` with origin ``o = o(p)`` has local
 coordinates ``xi = (X - Xbar_o) / l_p`` (``l_p``: the diagonal of the part's
 bounding box, so the fit is unit independent) and the polynomial
 ``M_p(xi) c_p + t_o`` with monomials ``M`` of degree 1..order:

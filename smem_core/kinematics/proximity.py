@@ -1,6 +1,6 @@
 """Closest points and ray distances between rest points and parts: the inputs of distance weights.
 
-For a point ``X`` and a part ``p`` within reach (DESIGN.md section 4):
+For a point ``X`` and a part ``p`` within reach (docs/design.md section 6):
 
 * ``y_p`` the closest point on ``p`` (the tessellation's closest point, then
   Newton-refined on the part itself from the tessellation's interpolated surface

@@ -1,4 +1,4 @@
-"""Sparse blending weights and the math shared by every weighting scheme (DESIGN.md section 4).
+"""Sparse blending weights and the math shared by every weighting scheme (docs/design.md section 6).
 
 Shapes: ``k`` points, ``P`` parts, ``h`` (point, part) pairs within reach of
 each other (the pairs a weighting scheme looked at). Lengths are in model

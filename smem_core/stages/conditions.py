@@ -3,7 +3,7 @@
 A condition selects control points of the rest shape (:func:`select_region`)
 and prescribes their positions as a function of time
 (:meth:`BoundaryCondition.prescribe`). The integrators eliminate those DOFs
-from their systems (DESIGN.md section 6): only the free control points are
+from their systems (docs/design.md section 10.5): only the free control points are
 unknowns, and the prescribed ones enter through their known positions and
 velocities.
 """

@@ -1,4 +1,4 @@
-"""Time integrators and static solvers, on a Model / State split (STYLE.md item 8).
+"""Time integrators and static solvers, on a Model / State split.
 
 The *system* (:class:`~smem_core.dynamics.system.MechanicalSystem`) is the
 immutable mechanics of a scene; a :class:`State` holds what changes: control

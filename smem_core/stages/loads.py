@@ -1,4 +1,4 @@
-"""External loads: gravity, point forces, tractions (DESIGN.md section 6).
+"""External loads: gravity, point forces, tractions (docs/design.md section 10.4).
 
 A load turns into a constant generalized force on the control points
 (:meth:`Load.force`, newtons per DOF): gravity through the position operator

@@ -1,6 +1,6 @@
 """Constitutive models: energy density, stress and tangent of a deformation gradient.
 
-A material is small (STYLE.md item 10): its parameters, the scalars derived
+A material is small: its parameters, the scalars derived
 from them (:meth:`Material.coefficients`) and four taichi functions, written
 as ``@staticmethod`` + ``@ti.func`` and taking ``(F, c)``: F the 3x3
 deformation gradient, c the coefficient vector (one entry per

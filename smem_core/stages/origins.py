@@ -1,4 +1,4 @@
-"""Deformation origins: which parts share a translation (DESIGN.md section 3.2).
+"""Deformation origins: which parts share a translation (docs/design.md section 7).
 
 An :class:`OriginStrategy` assigns every part one origin index. The rest
 origin ``Xbar_o`` is then the area-weighted centroid of the samples of the
