@@ -107,11 +107,13 @@ def imports_of(module: str, path: Path, modules=None) -> set[tuple[str, int]]:
 
 
 def layer_of(module: str) -> int:
-    """Index in :data:`LAYERS` of the longest matching prefix; -1 for a module no layer names."""
+    """Index in :data:`LAYERS` of the longest matching prefix; -1 for a module no layer names.
+
+    A top-level package name (``smem_core``, ``smem``) names that module only, not its submodules."""
     best, rank = -1, -1
     for i, (_name, prefixes) in enumerate(LAYERS):
         for p in prefixes:
-            if (module == p or module.startswith(p + ".")) and len(p) > best:
+            if (module == p or (p not in PACKAGES and module.startswith(p + "."))) and len(p) > best:
                 best, rank = len(p), i
     return rank
 
