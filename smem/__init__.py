@@ -20,10 +20,19 @@ from smem_core.scene import Scene, load_scene
 
 
 def load_model(path: str | Path) -> Model:
-    """The parts of a model file (.igs/.iges, .3dm, smem .json, .obj/.stl/.ply/.vtu)."""
-    from smem_plugins.geometry.model_io import read_model
+    """The parts of a model file, read by the registered reader of its suffix (built in: .igs/.iges, .3dm,
+    smem .json, .obj/.stl/.ply/.vtu; a plugin's reader works the same); ``Model.length_unit`` is the unit
+    the file declares (None where it declares none)."""
+    from smem_core.errors import GeometryError
+    from smem_core.plugin_host import get_registry
 
-    return read_model(Path(path))
+    p = Path(path)
+    reg = get_registry()
+    cls = reg.model_reader(p.suffix)
+    if cls is None:
+        raise GeometryError(f"unknown model file type {p.suffix.lower() or '(no suffix)'!r}; supported: "
+                            f"{', '.join(reg.read_suffixes())}", source=str(p))
+    return cls.read_file(p)
 
 
 def build(scene):

@@ -14,8 +14,6 @@ from pathlib import Path
 from . import __version__
 from .errors import SmemError
 
-MODEL_SUFFIXES = (".igs", ".iges", ".3dm", ".json", ".obj", ".stl", ".ply", ".vtu")
-
 
 def _cmd_plugins(args) -> int:
     from .plugin_host import default_host
@@ -77,6 +75,7 @@ def _model_summary(model) -> dict:
         "degrees": degrees,
         "control_points": model.n_control_points,
         "dofs": model.n_dofs,
+        "length_unit": model.length_unit,
         "bounding_box": model.bounding_box().tolist(),
         "warnings": list(model.warnings),
     }
@@ -127,11 +126,13 @@ def _cmd_info(args) -> int:
         if not args.no_preprocess:
             info["kinematics"] = _kinematics_summary(scene, model)
     else:
-        if path.suffix.lower() not in MODEL_SUFFIXES and path.suffix.lower() != ".json":
-            raise SmemError(f"{path}: not a scene or model file; expected one of {', '.join(MODEL_SUFFIXES)}")
-        from smem_plugins.geometry.model_io import read_model
+        from .plugin_host import get_registry
 
-        model = read_model(path)
+        reader = get_registry().model_reader(path.suffix)
+        if reader is None:
+            raise SmemError(f"{path}: not a scene or model file; expected a scene .json or one of "
+                            f"{', '.join(get_registry().read_suffixes())}")
+        model = reader.read_file(path)
         info = _model_summary(model)
     info["seconds"] = round(time.perf_counter() - t0, 3)
     if args.json:
@@ -143,8 +144,13 @@ def _cmd_info(args) -> int:
         print(f"  degrees                {', '.join(f'{n} of {d}' for d, n in sorted(info['degrees'].items()))}")
     print(f"  control points         {info['control_points']}")
     print(f"  DOFs                   {info['dofs']}")
+    from .geometry import unit_label
+
+    unit = info["length_unit"]
+    print(f"  length unit            {unit_label(unit)}")
     lo, hi = info["bounding_box"]
-    print(f"  bounding box           [{', '.join(f'{x:.6g}' for x in lo)}] .. [{', '.join(f'{x:.6g}' for x in hi)}]")
+    print(f"  bounding box           [{', '.join(f'{x:.6g}' for x in lo)}] .. [{', '.join(f'{x:.6g}' for x in hi)}]"
+          f" {unit or '(model units)'}")
     if "scene" in info:
         for slot, name in info["scene"]["stages"].items():
             pending = "  (not available yet)" if slot in info["scene"]["not_available_yet"] else ""

@@ -7,7 +7,8 @@ points in the order of :attr:`Part.control_points`.
 
 Shapes: ``n`` control points of a part, ``m`` samples, ``nv`` vertices,
 ``nt`` triangles. Units are those of the model file (lengths in model units,
-areas in model units squared).
+areas in model units squared); :attr:`Model.length_unit` names the unit where
+the file declares it.
 """
 from __future__ import annotations
 
@@ -16,6 +17,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+
+#: metres per length unit, by the short unit name used in ``Model.length_unit`` and scenes
+LENGTH_UNITS: dict[str, float] = {
+    "m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 1e-3, "um": 1e-6, "nm": 1e-9, "km": 1e3,
+    "in": 0.0254, "ft": 0.3048, "yd": 0.9144, "mi": 1609.344, "mil": 2.54e-5, "uin": 2.54e-8,
+}
+
+#: the long name of each unit, for messages
+UNIT_NAMES: dict[str, str] = {
+    "m": "metres", "dm": "decimetres", "cm": "centimetres", "mm": "millimetres", "um": "micrometres",
+    "nm": "nanometres", "km": "kilometres", "in": "inches", "ft": "feet", "yd": "yards", "mi": "miles",
+    "mil": "mils (thousandths of an inch)", "uin": "microinches",
+}
+
+
+def unit_label(unit: str | None) -> str:
+    """``"millimetres (mm)"`` for ``"mm"``; ``"not declared"`` for None."""
+    if unit is None:
+        return "not declared"
+    return f"{UNIT_NAMES.get(unit, unit)} ({unit})"
 
 
 @dataclass(frozen=True)
@@ -112,6 +133,8 @@ class Model:
     parts: list[Part]
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    #: the length unit of the coordinates (a key of :data:`LENGTH_UNITS`), None where the file declares none
+    length_unit: str | None = None
 
     @property
     def n_control_points(self) -> int:
@@ -138,7 +161,18 @@ class Model:
             raise ValueError(f"expected {self.n_control_points} control points, got {q.shape[0]}")
         off = self.offsets()
         parts = [p.with_control_points(q[off[i]:off[i + 1]]) for i, p in enumerate(self.parts)]
-        return Model(parts=parts, source=self.source, warnings=list(self.warnings))
+        return Model(parts=parts, source=self.source, warnings=list(self.warnings), length_unit=self.length_unit)
+
+    def transformed(self, A: np.ndarray, b: np.ndarray | None = None) -> "Model":
+        """A copy with every control point ``x`` moved to ``A x + b``; A: (3, 3), b: (3,) [model units].
+
+        NURBS weights are kept: a rational surface's basis sums to one, so an
+        affine map of its control points is exactly the same map of the surface.
+        The unit, source and warnings are kept.
+        """
+        A = np.asarray(A, dtype=float).reshape(3, 3)
+        b = np.zeros(3) if b is None else np.asarray(b, dtype=float).reshape(3)
+        return self.with_control_points(self.control_points() @ A.T + b)
 
     def bounding_box(self) -> np.ndarray:
         """(2, 3) box around every part."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .errors import PluginError
-from .stages import KINDS, Stage
+from .stages import KINDS, ModelFileSource, Stage
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,29 @@ class Registry:
         kinds = [kind] if kind else list(KINDS)
         return [e for k in kinds for _, e in sorted(self._entries[k].items())]
 
+    # model files by suffix ----------------------------------------------------
+    def model_formats(self) -> list[type[ModelFileSource]]:
+        """Every registered model file source (reader), by type name."""
+        return [e.cls for e in self.entries("geometry") if issubclass(e.cls, ModelFileSource)]
+
+    def model_reader(self, suffix: str) -> type[ModelFileSource] | None:
+        """The model file source that reads files ending in ``suffix`` (``".igs"``; any case), or None."""
+        s = suffix.lower()
+        return next((c for c in self.model_formats() if s in c.suffixes), None)
+
+    def model_writer(self, suffix: str) -> type[ModelFileSource] | None:
+        """The model file source whose ``write_file`` writes files ending in ``suffix``, or None."""
+        s = suffix.lower()
+        return next((c for c in self.model_formats() if s in c.write_suffixes), None)
+
+    def read_suffixes(self) -> list[str]:
+        """Every model file suffix some registered reader reads, in registration order of the types."""
+        return [s for c in self.model_formats() for s in c.suffixes]
+
+    def write_suffixes(self) -> list[str]:
+        """Every model file suffix some registered writer writes."""
+        return [s for c in self.model_formats() for s in c.write_suffixes]
+
     def by_plugin(self) -> dict[str, list[Entry]]:
         out: dict[str, list[Entry]] = {}
         for e in self.entries():
@@ -108,4 +131,22 @@ class Registry:
                 f"and by plugin {self._plugin!r} ({cls.__module__}.{cls.__name__}); block one with SMEM_BLOCK_PLUGINS"
             )
         cls.schema()  # a bad parameter declaration fails here, at registration
+        if isinstance(cls, type) and issubclass(cls, ModelFileSource):
+            self._check_suffixes(cls)
         self._entries[kind][name] = Entry(kind, name, cls, self._plugin)
+
+    def _check_suffixes(self, cls: type[ModelFileSource]) -> None:
+        """A reader's suffixes are lower case with a dot, and no two readers (or writers) share one."""
+        for attr, lookup in (("suffixes", self.model_reader), ("write_suffixes", self.model_writer)):
+            for suffix in getattr(cls, attr):
+                if not (isinstance(suffix, str) and suffix.startswith(".") and suffix == suffix.lower()):
+                    raise PluginError(f"plugin {self._plugin!r}: {cls.__name__}.{attr} holds {suffix!r}; a suffix is "
+                                      'lower case and starts with a dot, e.g. ".igs"')
+                old = lookup(suffix)
+                if old is not None:
+                    e = self.entry("geometry", old.type)
+                    raise PluginError(
+                        f"model file suffix {suffix!r} is claimed twice ({attr}): by geometry {old.type!r} of plugin "
+                        f"{e.plugin!r} and by geometry {cls.type!r} of plugin {self._plugin!r}; block one with "
+                        "SMEM_BLOCK_PLUGINS"
+                    )

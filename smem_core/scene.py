@@ -126,7 +126,10 @@ class Scene:
             where += f"[{index or 0}]"
         cls = self.registry.get(slot.kind, cfg["type"])
         cls.require_available(where)
-        return cls.from_config(cfg)
+        stage = cls.from_config(cfg)
+        if slot.kind == "geometry":  # the model's declared unit is checked against the scene's
+            stage.scene_length_unit = self.get("length_unit")
+        return stage
 
     def stages(self, slot_path: str) -> list[Stage]:
         """Every stage of a list slot, instantiated."""

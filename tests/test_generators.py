@@ -5,6 +5,7 @@ import pytest
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model
 from smem_core.stages import GeometrySource
+from smem_core.stages.geometry import PLACEMENT
 from smem_plugins.geometry import generators as gen
 from smem_plugins.geometry.nurbs import NurbsSurface
 
@@ -221,8 +222,9 @@ def test_generator_sources_declare_every_argument():
         assert issubclass(cls, GeometrySource) and cls.kind == "geometry" and cls.doc()
         fn = expected[cls.type]
         names = fn.__code__.co_varnames[: fn.__code__.co_argcount]
-        assert list(cls.params) == list(names)
-        for name, prm in cls.params.items():
+        own = {k: v for k, v in cls.params.items() if k not in PLACEMENT}  # every source has the placement ones
+        assert list(cls.params) == list(names) + list(PLACEMENT)
+        for name, prm in own.items():
             assert not prm.required and prm.doc
             assert prm.default == pytest.approx(fn.__defaults__[names.index(name)])
         schema = cls.schema()

@@ -7,16 +7,13 @@ import pytest
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model
 from smem_core.stages import ModelFileSource
+from smem_plugins.geometry import file_sources
 from smem_plugins.geometry.mesh import TriangleMeshPart
-from smem_plugins.geometry.model_io import (
-    FILE_SOURCES,
-    READ_SUFFIXES,
-    atomic_write,
-    check_model,
-    read_model,
-    write_model,
-)
+from smem_plugins.geometry.model_io import atomic_write, check_model, read_model, write_model
 from smem_plugins.geometry.nurbs.surface import NurbsSurface
+
+FILE_SOURCES = file_sources()
+READ_SUFFIXES = (".igs", ".iges", ".3dm", ".json", ".obj", ".stl", ".ply", ".vtu")
 
 TET_V = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 TET_T = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
@@ -222,7 +219,8 @@ def test_file_sources(tmp_path):
     model = Model([saddle("x")])
     for cls in FILE_SOURCES:
         assert issubclass(cls, ModelFileSource) and cls.kind == "geometry"
-        assert set(cls.params) == {"path"} and cls.params["path"].kind == "path" and cls.params["path"].required
+        assert set(cls.params) == {"path", "scale", "transform"}
+        assert cls.params["path"].kind == "path" and cls.params["path"].required
         assert cls.doc()
         if cls.type == "mesh":
             continue

@@ -2,10 +2,19 @@
 from smem_core import hookimpl
 
 
+def file_sources() -> tuple:
+    """The built-in model file sources (readers, and writers where they write), for registration."""
+    from .iges import IgesSource
+    from .mesh import MeshSource
+    from .rhino import Rhino3dmSource
+    from .smem_json import SmemJsonSource
+
+    return (IgesSource, Rhino3dmSource, SmemJsonSource, MeshSource)
+
+
 @hookimpl
 def smem_register(registry):
     from .generators import GENERATOR_SOURCES
-    from .model_io import FILE_SOURCES
 
-    for cls in FILE_SOURCES + GENERATOR_SOURCES:
+    for cls in file_sources() + tuple(GENERATOR_SOURCES):
         registry.add_geometry(cls)

@@ -9,8 +9,10 @@ index running fastest: ``W(0,0), W(1,0), ..., W(K1,0), W(0,1), ...``. So
 IGES's first direction is the part's ``u`` (grid axis 0).
 
 Entities that do not become parts are counted, one warning per kind, in
-``Model.warnings``. Writing (:func:`write_iges`) produces an IGES 5.3 file
-with one entity 128 per NURBS part.
+``Model.warnings``. The length unit comes from the Global section
+(parameter 14, the units flag, or parameter 15, the unit name, where the
+flag is 3). Writing (:func:`write_iges`) produces an IGES 5.3 file with one
+entity 128 per NURBS part, labelled with the model's length unit.
 """
 from __future__ import annotations
 
@@ -25,8 +27,9 @@ import numpy as np
 
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model
+from smem_core.stages import ModelFileSource
 
-from .model_io import atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
+from .model_io import PATH, atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
 from .nurbs.surface import NurbsSurface
 
 #: surface entity types that are not read, with a plural label for the warning
@@ -44,8 +47,12 @@ OTHER_SURFACES = {
     198: "toroidal surfaces",
 }
 
-#: IGES 5.3 global parameter 14 (units flag) by unit name
+#: IGES 5.3 global parameter 14 (units flag) by unit name (parameter 15)
 UNIT_FLAGS = {"IN": 1, "MM": 2, "FT": 4, "MI": 5, "M": 6, "KM": 7, "MIL": 8, "UM": 9, "CM": 10, "UIN": 11}
+#: the smem length unit (``Model.length_unit``) of each IGES unit name; "INCH" is the older spelling of "IN"
+IGES_UNITS = {"IN": "in", "INCH": "in", "MM": "mm", "FT": "ft", "MI": "mi", "M": "m", "KM": "km", "MIL": "mil",
+              "UM": "um", "MICRON": "um", "CM": "cm", "UIN": "uin"}
+_UNIT_OF_FLAG = {flag: IGES_UNITS[name] for name, flag in UNIT_FLAGS.items()}
 
 _DISCARD = re.compile(r"Parameter section\s+ending on line (\d+)")
 
@@ -72,6 +79,71 @@ def _read_with_pyiges(path: Path):
             source=str(path),
         ) from None
     return iges, [int(m) for m in _DISCARD.findall(out.getvalue())]
+
+
+def global_parameters(path: Path) -> list[str]:
+    """The parameters of the Global section, as raw strings (Hollerith strings without their ``nH``).
+
+    Written by hand: pyiges keeps the Global section but does not split it.
+    IGES 5.3, section 2.2.4: columns 1-72 of the G lines form one free-format
+    record; parameter 1 is the parameter delimiter (default ``,``) and
+    parameter 2 the record delimiter (default ``;``), each as ``1Hc`` or empty.
+    """
+    text = "".join(line[:72] for line in path.read_text(errors="replace").splitlines()
+                   if len(line) >= 73 and line[72] == "G")
+    delim, end = ",", ";"
+    out: list[str] = []
+    i, n = 0, len(text)
+    while i < n:
+        while i < n and text[i] == " ":
+            i += 1
+        m = re.match(r"(\d+)H", text[i:])
+        if m:  # a Hollerith string: the count says how many characters follow, delimiters included
+            k = int(m.group(1))
+            start = i + m.end()
+            value = text[start:start + k]
+            i = start + k
+        else:
+            j = i
+            while j < n and text[j] not in (delim, end):
+                j += 1
+            value, i = text[i:j].strip(), j
+        out.append(value)
+        if len(out) == 1 and value:
+            delim = value[0]
+        elif len(out) == 2 and value:
+            end = value[0]
+        while i < n and text[i] == " ":
+            i += 1
+        if i >= n or text[i] == end:
+            break
+        i += 1  # the parameter delimiter
+    return out
+
+
+def iges_length_unit(params: list[str]) -> tuple[str | None, str | None]:
+    """``(length unit, warning)`` from Global parameters 14 (units flag) and 15 (unit name).
+
+    Flags: 1 inch, 2 mm, 3 see the name, 4 ft, 5 mile, 6 m, 7 km, 8 mil, 9 micron, 10 cm, 11 microinch.
+    """
+    raw_flag = params[13].strip() if len(params) > 13 else ""
+    name = params[14].strip().upper() if len(params) > 14 else ""
+    try:
+        flag = int(float(raw_flag)) if raw_flag else 1  # the default of parameter 14 is 1 (inches)
+    except ValueError:
+        flag = -1
+    if flag == 3 or (flag not in _UNIT_OF_FLAG and name in IGES_UNITS):
+        if name in IGES_UNITS:
+            return IGES_UNITS[name], None
+        return None, (f"the Global section names an unknown unit {name!r} (units flag {raw_flag}); the "
+                      "coordinates are read as they are, in no declared unit")
+    if flag not in _UNIT_OF_FLAG:
+        return None, (f"the Global section's units flag {raw_flag!r} is not an IGES unit (1-11); the coordinates "
+                      "are read as they are, in no declared unit")
+    unit = _UNIT_OF_FLAG[flag]
+    if name and name in IGES_UNITS and IGES_UNITS[name] != unit:
+        return unit, f"the Global section's units flag {flag} ({unit}) and unit name {name!r} disagree; the flag is used"
+    return unit, None
 
 
 def _discarded_entities(path: Path, lines: list[int]) -> list[tuple[int, int]]:
@@ -275,7 +347,10 @@ def read_iges(path: str | os.PathLike) -> Model:
                 f"{counts[t]} {label} (entity {t}) are not read: only rational B-spline surfaces (entity 128) "
                 "become parts; export them as NURBS surfaces"
             )
-    model = Model(parts=parts, source=src, warnings=warnings)
+    unit, unit_note = iges_length_unit(global_parameters(p))
+    if unit_note:
+        warnings.append(unit_note)
+    model = Model(parts=parts, source=src, warnings=warnings, length_unit=unit)
     check_model(model, src)
     return model
 
@@ -335,8 +410,18 @@ def _section(lines: list[str], letter: str, width: int = 72) -> list[str]:
     return [f"{ln:<{width}}{letter}{k:>7d}" for k, ln in enumerate(lines, start=1)]
 
 
-def iges_text(model: Model, units: str = "MM", source: str = "") -> str:
-    """The IGES 5.3 text of a model of NURBS parts (entity 128 each, untransformed, independent)."""
+def iges_text(model: Model, units: str | None = None, source: str = "") -> str:
+    """The IGES 5.3 text of a model of NURBS parts (entity 128 each, untransformed, independent).
+
+    units: the IGES unit name of the Global section (``"MM"``, ``"M"``, ...); default: the model's
+    length unit, millimetres where the model declares none.
+    """
+    if units is None:
+        by_unit = {v: k for k, v in IGES_UNITS.items() if k in UNIT_FLAGS}
+        if model.length_unit is not None and model.length_unit not in by_unit:
+            raise GeometryError(f"IGES has no unit for {model.length_unit!r}; valid: {', '.join(sorted(by_unit))}",
+                                source=source or None)
+        units = by_unit.get(model.length_unit, "MM")
     unit = units.upper()
     if unit not in UNIT_FLAGS:
         raise GeometryError(f"unknown IGES unit {units!r}; valid: {', '.join(UNIT_FLAGS)}", source=source or None)
@@ -374,11 +459,12 @@ def iges_text(model: Model, units: str = "MM", source: str = "") -> str:
     return "\n".join(S + G + D + P + T) + "\n"
 
 
-def write_iges(model: Model, path: str | os.PathLike, units: str = "MM") -> None:
+def write_iges(model: Model, path: str | os.PathLike, units: str | None = None) -> None:
     """Write the NURBS parts of ``model`` as an IGES 5.3 file of entities 128.
 
-    ``units`` names the length unit recorded in the Global section (the
-    coordinates are written as they are). Part names are kept up to 8
+    ``units`` names the length unit recorded in the Global section (default:
+    the model's ``length_unit``, MM where it has none; the coordinates are
+    written as they are). Part names are kept up to 8
     characters (the directory entry's label field). The file appears only
     when complete.
     """
@@ -391,3 +477,19 @@ def write_iges(model: Model, path: str | os.PathLike, units: str = "MM") -> None
             f.write(text)
 
     atomic_write(Path(path), write)
+
+
+class IgesSource(ModelFileSource):
+    """Rational B-spline surfaces (entity 128) of an IGES file."""
+
+    type = "iges"
+    params = PATH
+    suffixes = (".igs", ".iges")
+    write_suffixes = (".igs", ".iges")
+
+    def read(self, path: Path) -> Model:
+        return read_iges(path)
+
+    @classmethod
+    def write_file(cls, model: Model, path) -> None:
+        write_iges(model, path)

@@ -27,8 +27,9 @@ from scipy.special import roots_jacobi
 
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model, Part, Samples, Tessellation
+from smem_core.stages import ModelFileSource
 
-from .model_io import check_model, part_error, require_file
+from .model_io import PATH, check_model, part_error, require_file
 
 #: feature codes of a point on a triangle ``(a, b, c)``
 FEATURES = {0: "face interior", 1: "vertex a", 2: "vertex b", 3: "vertex c", 4: "edge ab", 5: "edge bc", 6: "edge ca"}
@@ -476,3 +477,14 @@ def read_mesh(path: str | Path, split_blocks: bool = False) -> Model:
     model = Model(parts=parts, source=src, warnings=notes)
     check_model(model, src)
     return model
+
+
+class MeshSource(ModelFileSource):
+    """A triangle or polygon mesh file (OBJ, STL, PLY, VTU) as one triangle-mesh part."""
+
+    type = "mesh"
+    params = PATH
+    suffixes = (".obj", ".stl", ".ply", ".vtu")
+
+    def read(self, path: Path) -> Model:
+        return read_mesh(path)

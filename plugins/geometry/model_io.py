@@ -1,9 +1,11 @@
-"""Reading and writing model files, the checks every loaded model passes, and the file sources.
+"""Reading and writing model files by suffix, and the helpers every file format shares.
 
-``read_model(path)`` picks the reader by suffix (IGES, Rhino 3dm, smem JSON,
-meshes through meshio) and ``write_model(model, path)`` the writer (3dm,
-JSON, IGES). Every reader ends with :func:`check_model`. Errors are
-:class:`~smem_core.errors.GeometryError` naming the file and the part.
+``read_model(path)`` and ``write_model(model, path)`` ask the registry for the
+model file source (``ModelFileSource``) whose ``suffixes`` / ``write_suffixes``
+hold the file's suffix, so a plugin's format works like a built-in one. The
+format modules (iges, rhino, smem_json, mesh) import the helpers here; this
+module imports none of them. Every reader ends with :func:`check_model`.
+Errors are :class:`~smem_core.errors.GeometryError` naming the file and the part.
 """
 from __future__ import annotations
 
@@ -17,17 +19,12 @@ import numpy as np
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model
 from smem_core.params import Param
-from smem_core.stages import ModelFileSource
 
 #: area below this fraction of the squared bounding-box diagonal makes a part degenerate
 DEGENERATE_AREA = 1e-12
 
-IGES_SUFFIXES = (".igs", ".iges")
-RHINO_SUFFIXES = (".3dm",)
-JSON_SUFFIXES = (".json",)
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".vtu")
-READ_SUFFIXES = IGES_SUFFIXES + RHINO_SUFFIXES + JSON_SUFFIXES + MESH_SUFFIXES
-WRITE_SUFFIXES = RHINO_SUFFIXES + JSON_SUFFIXES + IGES_SUFFIXES
+#: the ``path`` parameter of every model file source
+PATH = {"path": Param("path", "model file, relative to the scene file")}
 
 
 # --------------------------------------------------------------------------- shared helpers
@@ -163,102 +160,40 @@ def check_model(model: Model, source: str | None = None) -> Model:
 # --------------------------------------------------------------------------- dispatch
 
 
-def _suffix(path: Path) -> str:
-    return path.suffix.lower()
+def _registry(registry):
+    if registry is not None:
+        return registry
+    from smem_core.plugin_host import get_registry
+
+    return get_registry()
 
 
-#: format name (the scene's geometry type) -> (suffixes, reader module, reader function)
-_READERS = {
-    "iges": (IGES_SUFFIXES, "iges", "read_iges"),
-    "rhino3dm": (RHINO_SUFFIXES, "rhino", "read_3dm"),
-    "smem_json": (JSON_SUFFIXES, "smem_json", "read_json"),
-    "mesh": (MESH_SUFFIXES, "mesh", "read_mesh"),
-}
+def read_model(path: str | os.PathLike, registry=None) -> Model:
+    """Read a model file with the registered reader of its suffix (any case), as the file has it.
 
-
-def read_format(name: str, path: str | os.PathLike) -> Model:
-    """Read ``path`` with the reader of format ``name`` (a key of the reader table)."""
-    import importlib
-
-    _suffixes, module, function = _READERS[name]
-    reader = getattr(importlib.import_module(f"{__package__}.{module}"), function)
-    return reader(Path(path))
-
-
-def read_model(path: str | os.PathLike) -> Model:
-    """Read a model file, chosen by suffix: .igs/.iges, .3dm, .json, .obj/.stl/.ply/.vtu."""
+    registry: where to look the reader up (default: the process-wide one, every loaded plugin).
+    """
     p = Path(path)
-    s = _suffix(p)
-    for name, (suffixes, _module, _function) in _READERS.items():
-        if s in suffixes:
-            return read_format(name, p)
-    raise GeometryError(
-        f"unknown model file type {s or '(no suffix)'!r}; supported: {', '.join(READ_SUFFIXES)}", source=str(p)
-    )
+    reg = _registry(registry)
+    s = p.suffix.lower()
+    cls = reg.model_reader(s)
+    if cls is None:
+        raise GeometryError(
+            f"unknown model file type {s or '(no suffix)'!r}; supported: {', '.join(reg.read_suffixes())}",
+            source=str(p),
+        )
+    return cls.read_file(p)
 
 
-def write_model(model: Model, path: str | os.PathLike) -> None:
-    """Write a model, chosen by suffix: .3dm (Rhino), .json (smem), .igs/.iges (IGES 5.3)."""
+def write_model(model: Model, path: str | os.PathLike, registry=None) -> None:
+    """Write a model with the registered writer of the suffix of ``path`` (.3dm, .json, .igs/.iges, ...)."""
     p = Path(path)
-    s = _suffix(p)
-    if s in RHINO_SUFFIXES:
-        from .rhino import write_3dm
-
-        return write_3dm(model, p)
-    if s in JSON_SUFFIXES:
-        from .smem_json import write_json
-
-        return write_json(model, p)
-    if s in IGES_SUFFIXES:
-        from .iges import write_iges
-
-        return write_iges(model, p)
-    raise GeometryError(
-        f"cannot write model file type {s or '(no suffix)'!r}; supported: {', '.join(WRITE_SUFFIXES)}", source=str(p)
-    )
-
-
-# --------------------------------------------------------------------------- stages
-
-_PATH = {"path": Param("path", "model file, relative to the scene file")}
-
-
-class _FormatSource(ModelFileSource):
-    """A model file read by the reader of the format named by the stage's ``type``."""
-
-    params = _PATH
-
-    def read(self, path: Path) -> Model:
-        return read_format(self.type, path)
-
-
-class IgesSource(_FormatSource):
-    """Rational B-spline surfaces (entity 128) of an IGES file."""
-
-    type = "iges"
-    suffixes = IGES_SUFFIXES
-
-
-class Rhino3dmSource(_FormatSource):
-    """NURBS surfaces and Brep faces of a Rhino .3dm file."""
-
-    type = "rhino3dm"
-    suffixes = RHINO_SUFFIXES
-
-
-class SmemJsonSource(_FormatSource):
-    """An smem JSON model file (NURBS and triangle-mesh parts, docs/model-format.md)."""
-
-    type = "smem_json"
-    suffixes = JSON_SUFFIXES
-
-
-class MeshSource(_FormatSource):
-    """A triangle or polygon mesh file (OBJ, STL, PLY, VTU) as one triangle-mesh part."""
-
-    type = "mesh"
-    suffixes = MESH_SUFFIXES
-
-
-#: the model-file geometry sources, for registration
-FILE_SOURCES: tuple[type[ModelFileSource], ...] = (IgesSource, Rhino3dmSource, SmemJsonSource, MeshSource)
+    reg = _registry(registry)
+    s = p.suffix.lower()
+    cls = reg.model_writer(s)
+    if cls is None:
+        raise GeometryError(
+            f"cannot write model file type {s or '(no suffix)'!r}; supported: {', '.join(reg.write_suffixes())}",
+            source=str(p),
+        )
+    cls.write_file(model, p)

@@ -11,6 +11,8 @@ Two Rhino conventions differ from the textbook form used by
 
 Periodic (unclamped) surfaces are converted to clamped ones by knot
 insertion at the ends of their domain (the same surface on the same domain).
+The model's length unit is the file's ``Settings.ModelUnitSystem``, and a
+written file's unit system is the model's length unit.
 """
 from __future__ import annotations
 
@@ -21,9 +23,38 @@ import numpy as np
 
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model
+from smem_core.stages import ModelFileSource
 
-from .model_io import atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
+from .model_io import PATH, atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
 from .nurbs.surface import NurbsSurface
+
+
+#: rhino3dm UnitSystem member name by smem length unit
+RHINO_UNITS = {"m": "Meters", "dm": "Decimeters", "cm": "Centimeters", "mm": "Millimeters", "um": "Microns",
+               "nm": "Nanometers", "km": "Kilometers", "in": "Inches", "ft": "Feet", "yd": "Yards", "mi": "Miles",
+               "mil": "Mils", "uin": "Microinches"}
+
+
+def unit_from_rhino(system) -> tuple[str | None, str | None]:
+    """``(length unit, warning)`` of a rhino3dm UnitSystem (None for none, unset or one smem does not know)."""
+    name = getattr(system, "name", str(system))
+    for unit, rhino_name in RHINO_UNITS.items():
+        if name == rhino_name:
+            return unit, None
+    if name in ("None", "Unset"):
+        return None, None
+    return None, f"the file's unit system {name} is not one smem knows; the coordinates are read in no declared unit"
+
+
+def unit_to_rhino(unit: str | None):
+    """The rhino3dm UnitSystem of an smem length unit (``UnitSystem.None`` for None)."""
+    import rhino3dm
+
+    if unit is None:
+        return getattr(rhino3dm.UnitSystem, "None")
+    if unit not in RHINO_UNITS:
+        raise GeometryError(f"Rhino has no unit system for {unit!r}; valid: {', '.join(RHINO_UNITS)}")
+    return getattr(rhino3dm.UnitSystem, RHINO_UNITS[unit])
 
 
 def _homogeneous(srf) -> np.ndarray:
@@ -135,7 +166,10 @@ def read_3dm(path: str | os.PathLike) -> Model:
         )
     for kind, n in skipped.items():
         warnings.append(f"{n} {kind} objects are not read: only surfaces and Breps become parts")
-    model = Model(parts=parts, source=src, warnings=warnings)
+    unit, unit_note = unit_from_rhino(f.Settings.ModelUnitSystem)
+    if unit_note:
+        warnings.append(unit_note)
+    model = Model(parts=parts, source=src, warnings=warnings, length_unit=unit)
     check_model(model, src)
     return model
 
@@ -164,14 +198,19 @@ def nurbs_to_rhino(s: NurbsSurface):
 def write_3dm(model: Model, path: str | os.PathLike, version: int = 0) -> None:
     """Write the NURBS parts of ``model`` as Rhino NurbsSurface objects (named after the parts).
 
-    ``version``: 3dm archive version (0: the newest rhino3dm writes). The file
-    appears only when complete.
+    ``version``: 3dm archive version (0: the newest rhino3dm writes). The
+    file's unit system is the model's length unit (none where the model has
+    none). The file appears only when complete.
     """
     import rhino3dm
 
     target = str(path)
     check_model(model, target)
     f = rhino3dm.File3dm()
+    try:
+        f.Settings.ModelUnitSystem = unit_to_rhino(model.length_unit)
+    except GeometryError as e:
+        raise GeometryError(str(e), source=target) from None
     for i, part in enumerate(model.parts):
         if not isinstance(part, NurbsSurface):
             raise GeometryError(
@@ -191,3 +230,19 @@ def write_3dm(model: Model, path: str | os.PathLike, version: int = 0) -> None:
             raise GeometryError("rhino3dm could not write the file", source=target)
 
     atomic_write(Path(path), write)
+
+
+class Rhino3dmSource(ModelFileSource):
+    """NURBS surfaces and Brep faces of a Rhino .3dm file."""
+
+    type = "rhino3dm"
+    params = PATH
+    suffixes = (".3dm",)
+    write_suffixes = (".3dm",)
+
+    def read(self, path: Path) -> Model:
+        return read_3dm(path)
+
+    @classmethod
+    def write_file(cls, model: Model, path) -> None:
+        write_3dm(model, path)

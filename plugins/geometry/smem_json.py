@@ -7,8 +7,9 @@ A model file is one JSON object::
 with NURBS parts ``{"family": "nurbs", "name", "degrees": [p, q], "knots":
 [[...], [...]], "control_points": nu x nv x 3, "weights": nu x nv (optional)}``
 and triangle-mesh parts ``{"family": "mesh", "name", "vertices": nv x 3,
-"triangles": nt x 3}``. Numbers are written with ``repr`` precision, so a
-written model reads back bit for bit.
+"triangles": nt x 3}``, and an optional ``"length_unit"`` (``"mm"``, ``"m"``, ...).
+Numbers are written with ``repr`` precision, so a written model reads back
+bit for bit.
 """
 from __future__ import annotations
 
@@ -19,10 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from smem_core.errors import GeometryError
-from smem_core.geometry import Model, Part
+from smem_core.geometry import LENGTH_UNITS, Model, Part
+from smem_core.stages import ModelFileSource
 
 from .mesh import TriangleMeshPart
-from .model_io import atomic_write, check_model, part_error, require_file
+from .model_io import PATH, atomic_write, check_model, part_error, require_file
 from .nurbs.surface import NurbsSurface
 
 FORMAT = "smem-model"
@@ -145,11 +147,16 @@ def model_from_dict(data, source: str) -> Model:
             f"\"version\" {json.dumps(data.get('version'))} is not supported; this reader reads version {VERSION}",
             source=source,
         )
-    unknown = sorted(set(data) - {"format", "version", "parts", "description"})
+    unknown = sorted(set(data) - {"format", "version", "parts", "description", "length_unit"})
     if unknown:
         raise GeometryError(
-            f"unknown top-level key {unknown[0]!r}; valid keys: format, version, parts, description", source=source
+            f"unknown top-level key {unknown[0]!r}; valid keys: format, version, parts, description, length_unit",
+            source=source,
         )
+    unit = data.get("length_unit")
+    if unit is not None and unit not in LENGTH_UNITS:
+        raise GeometryError(f"\"length_unit\" must be one of {', '.join(LENGTH_UNITS)} or null, got "
+                            f"{json.dumps(unit)}", source=source)
     if not isinstance(data.get("description", ""), str):
         raise GeometryError("\"description\" must be a string", source=source)
     parts_in = data.get("parts")
@@ -164,7 +171,7 @@ def model_from_dict(data, source: str) -> Model:
             raise GeometryError(f"{where}{e}", source=source, part=i) from None
         except GeometryError as e:
             raise part_error(e, source, i) from None
-    return Model(parts=parts, source=source)
+    return Model(parts=parts, source=source, length_unit=unit)
 
 
 def read_json(path: str | os.PathLike) -> Model:
@@ -198,10 +205,27 @@ def write_json(model: Model, path: str | os.PathLike) -> None:
             ) from None
     # one line per part: readable headers without one line per number
     body = ",\n".join(json.dumps(d, allow_nan=False) for d in parts)
-    text = f'{{"format": {json.dumps(FORMAT)}, "version": {VERSION}, "parts": [\n{body}\n]}}'
+    unit = f', "length_unit": {json.dumps(model.length_unit)}' if model.length_unit is not None else ""
+    text = f'{{"format": {json.dumps(FORMAT)}, "version": {VERSION}{unit}, "parts": [\n{body}\n]}}'
 
     def write(tmp: str) -> None:
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text + "\n")
 
     atomic_write(Path(path), write)
+
+
+class SmemJsonSource(ModelFileSource):
+    """An smem JSON model file (NURBS and triangle-mesh parts, docs/model-format.md)."""
+
+    type = "smem_json"
+    params = PATH
+    suffixes = (".json",)
+    write_suffixes = (".json",)
+
+    def read(self, path: Path) -> Model:
+        return read_json(path)
+
+    @classmethod
+    def write_file(cls, model: Model, path) -> None:
+        write_json(model, path)

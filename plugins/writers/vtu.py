@@ -7,6 +7,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
+from smem_core.geometry import LENGTH_UNITS
 from smem_core.output import frame_of
 from smem_core.stages import Writer
 
@@ -27,6 +28,34 @@ def pvd_text(entries: list[tuple[float, str]]) -> str:
     return '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
+def unit_field_data(unit: str) -> str:
+    """VTK XML ``<FieldData>`` naming a length unit: ``length_unit`` (a String array, VTK's ASCII form of
+    character codes with a 0 after each string) and ``metres_per_unit`` (one Float64)."""
+    codes = " ".join(str(c) for c in unit.encode("ascii")) + " 0"
+    return (
+        "<FieldData>\n"
+        f'<DataArray type="String" Name="length_unit" NumberOfTuples="1" format="ascii">{codes}</DataArray>\n'
+        f'<DataArray type="Float64" Name="metres_per_unit" NumberOfTuples="1" format="ascii">'
+        f"{LENGTH_UNITS[unit]!r}</DataArray>\n"
+        "</FieldData>\n"
+    )
+
+
+def label_unit(path: str | Path, unit: str | None) -> None:
+    """Add the field data of :func:`unit_field_data` to the VTU file at ``path`` (nothing for None).
+
+    Written by hand: meshio's VTU writer leaves field data out.
+    """
+    if unit is None:
+        return
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    tag = "<UnstructuredGrid>"
+    if tag not in text:
+        raise ValueError(f"{p}: no {tag} element to label with the length unit")
+    p.write_text(text.replace(tag, tag + "\n" + unit_field_data(unit).rstrip("\n"), 1), encoding="utf-8")
+
+
 def read_pvd(path: str | Path) -> list[tuple[float, str]]:
     """The ``(time, file)`` entries of a .pvd file, in order."""
     root = ET.parse(path).getroot()
@@ -38,7 +67,8 @@ class VtuWriter(Writer):
 
     Each ``frame_000042.vtu`` holds the deformed triangles of every part, point data
     ``displacement`` (nv, 3) from the model as given [model units] and cell data
-    ``part`` (part index per triangle). ``series.pvd`` lists every frame written so
+    ``part`` (part index per triangle), and field data ``length_unit`` and
+    ``metres_per_unit`` where the model has a length unit. ``series.pvd`` lists every frame written so
     far with its time [s]; it is rewritten after each frame file (so it may list the
     frame being written before the manifest does) and, on resume, starts from the
     frames already complete.
@@ -71,7 +101,13 @@ class VtuWriter(Writer):
             cell_data={"part": [self.mesh.part]},
         )
         target = self.frame_path(frame, ".vtu")
-        self.run.write_file(target, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"), frame=frame)
+        unit = self.model.length_unit
+
+        def write(tmp) -> None:
+            meshio.write(tmp, mesh, file_format="vtu")
+            label_unit(tmp, unit)
+
+        self.run.write_file(target, write, frame=frame)
         self.entries = [e for e in self.entries if e[1] != target.name] + [(time, target.name)]
         self._write_index()
 
