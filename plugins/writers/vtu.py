@@ -29,12 +29,11 @@ def pvd_text(entries: list[tuple[float, str]]) -> str:
 
 
 def unit_field_data(unit: str) -> str:
-    """VTK XML ``<FieldData>`` naming a length unit: ``length_unit`` (a String array, VTK's ASCII form of
-    character codes with a 0 after each string) and ``metres_per_unit`` (one Float64)."""
-    codes = " ".join(str(c) for c in unit.encode("ascii")) + " 0"
+    """VTK XML ``<FieldData>`` with the length unit as ``metres_per_unit`` (one Float64), and its name in a
+    comment. (A VTK String array would name it too, but meshio, and so smem's own mesh reader, cannot read
+    one.)"""
     return (
-        "<FieldData>\n"
-        f'<DataArray type="String" Name="length_unit" NumberOfTuples="1" format="ascii">{codes}</DataArray>\n'
+        f"<!-- length unit: {unit} -->\n<FieldData>\n"
         f'<DataArray type="Float64" Name="metres_per_unit" NumberOfTuples="1" format="ascii">'
         f"{LENGTH_UNITS[unit]!r}</DataArray>\n"
         "</FieldData>\n"
@@ -67,8 +66,8 @@ class VtuWriter(Writer):
 
     Each ``frame_000042.vtu`` holds the deformed triangles of every part, point data
     ``displacement`` (nv, 3) from the model as given [model units] and cell data
-    ``part`` (part index per triangle), and field data ``length_unit`` and
-    ``metres_per_unit`` where the model has a length unit. ``series.pvd`` lists every frame written so
+    ``part`` (part index per triangle), and field data ``metres_per_unit``
+    (the model's length unit in metres, e.g. 0.001 for mm) where the model has a length unit. ``series.pvd`` lists every frame written so
     far with its time [s]; it is rewritten after each frame file (so it may list the
     frame being written before the manifest does) and, on resume, starts from the
     frames already complete.
