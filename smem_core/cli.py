@@ -157,7 +157,8 @@ def _cmd_info(args) -> int:
             print(f"  {slot:<22} {name}{pending}")
     kin = info.get("kinematics")
     if kin:
-        print(f"  quadrature             {kin['quadrature_points']} points, volume {kin['volume']:.6g}"
+        volume_unit = f" {unit}^3" if unit else ""
+        print(f"  quadrature             {kin['quadrature_points']} points, volume {kin['volume']:.6g}{volume_unit}"
               f" ({kin['unmatched_rays']} rays did not close)")
         print(f"  weights                {100 * kin['weight_sparsity']:.1f} % non-zero, {kin['fallback_points']} points"
               " fell back to the nearest part")
