@@ -264,3 +264,38 @@ def test_vtu_frames_of_a_millimetre_scene_say_a_thousandth_of_a_metre(tmp_path):
     w.write_frame(0, 0.0, model.control_points())
     back = meshio.read(tmp_path / "run" / "frames" / "vtu" / "frame_000000.vtu")
     assert back.field_data["metres_per_unit"].tolist() == [0.001]
+
+
+def small_run_scene(**over) -> dict:
+    data = {
+        "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
+        "length_unit": "m",
+        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
+        "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "density": 1000.0}],
+        "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
+        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}],
+        "integrator": {"type": "linearly_implicit_euler", "dt": 0.01, "solver": "direct"},
+        "steps": 2, "steps_per_frame": 2, "output": [{"type": "rhino3dm"}],
+    }
+    data.update(over)
+    return data
+
+
+def test_a_run_in_metres_writes_3dm_frames_in_metres_and_the_same_run_in_mm_moves_1000_x_the_numbers(
+        tmp_path, monkeypatch):
+    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path / "cache"))
+    smem.run(small_run_scene(), tmp_path / "m", progress=False)
+    f = rhino3dm.File3dm.Read(str(tmp_path / "m" / "frames" / "rhino3dm" / "frame_000001.3dm"))
+    assert f.Settings.ModelUnitSystem == rhino3dm.UnitSystem.Meters
+    # the same box given in metres and scaled to millimetres, in a millimetre scene: the same physics
+    mm = small_run_scene(length_unit="mm", boundary_conditions=[
+        {"type": "pin", "region": {"box": [[-1e-6, -1000, -1000], [1e-6, 1000, 1000]]}}])
+    mm["geometry"] = {**mm["geometry"], "scale": 1000.0}
+    smem.run(mm, tmp_path / "mm", progress=False)
+    g = rhino3dm.File3dm.Read(str(tmp_path / "mm" / "frames" / "rhino3dm" / "frame_000001.3dm"))
+    assert g.Settings.ModelUnitSystem == rhino3dm.UnitSystem.Millimeters
+    a = read_3dm(tmp_path / "m" / "frames" / "rhino3dm" / "frame_000001.3dm").control_points()
+    b = read_3dm(tmp_path / "mm" / "frames" / "rhino3dm" / "frame_000001.3dm").control_points()
+    rest = box((0, 0, 0), (0.2, 0.1, 0.1), degree=2).control_points()
+    assert np.abs(a - rest).max() > 1e-6  # it moved under gravity
+    np.testing.assert_allclose(b, 1000.0 * a, rtol=1e-6, atol=1e-9)
