@@ -7,6 +7,7 @@ iso-curves per direction, model length). Parts without them (triangle meshes) st
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from .errors import GeometryError
 from .geometry import Model
@@ -53,6 +54,6 @@ def refine_model(model: Model, spec: dict | None) -> tuple[Model, dict | None]:
             parts.append(p)
             continue
         parts.extend(p.split(*split_counts(p, u, v, None if length is None else float(length))))
-    out = Model(parts=parts, source=model.source, warnings=list(model.warnings))
+    out = replace(model, parts=parts, warnings=list(model.warnings))
     return out, {"before": {"parts": len(model.parts), "dofs": model.n_dofs},
                  "after": {"parts": len(out.parts), "dofs": out.n_dofs}}

@@ -22,7 +22,7 @@ PACKAGES = {"smem_core": ROOT / "smem_core", "smem_plugins": ROOT / "plugins", "
 #: its own layer and lower ones. The longest matching prefix decides a module's layer.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("smem_core", "smem_core.errors", "smem_core.params", "smem_core.runtime", "smem_core.hookspecs",
-              "smem_core.geometry", "smem_core.linalg", "smem_core.output")),
+              "smem_core.geometry", "smem_core.refinement", "smem_core.linalg", "smem_core.output")),
     ("kernels", ("smem_core.kernels",)),
     ("kinematics", ("smem_core.kinematics",)),
     ("energies", ("smem_core.energies",)),
@@ -44,10 +44,6 @@ PLUGIN_CEILING = "stages"
 KNOWN_PLUGIN_IMPORTS: dict[tuple[str, str], str] = {
     ("smem_core.simulation", "smem_plugins"):
         "source_digest hashes the built-in plugins' sources into the preprocessing cache key",
-    ("smem_core.cli", "smem_plugins.geometry.model_io"):
-        "`smem info MODEL` reads model files by the built-in reader's suffix table, not through the registry",
-    ("smem", "smem_plugins.geometry.model_io"):
-        "smem.load_model reads model files by the built-in reader's suffix table, not through the registry",
     ("smem_core.bench.profile", "smem_plugins.integrators"):
         "the profiler monkeypatches the built-in integrators' methods to time them",
     ("smem_core.bench.profile", "smem_plugins.writers"):
@@ -60,6 +56,8 @@ KNOWN_PLUGIN_IMPORTS: dict[tuple[str, str], str] = {
 KNOWN_UPWARD_IMPORTS: dict[tuple[str, str], str] = {
     ("smem_core.dynamics.system", "smem_core.stages.loads"):
         "LoadContext, the argument of Load.force, is defined beside the Load interface instead of in dynamics",
+    ("smem_plugins.geometry.model_io", "smem_core.plugin_host"):
+        "read_model / write_model look the reader and writer of a suffix up in the registry",
 }
 
 

@@ -5,6 +5,7 @@ import pytest
 from smem_core.errors import GeometryError
 from smem_core.geometry import Model
 from smem_core.stages import GeometrySource
+from smem_core.stages.geometry import SHARED_PARAMS
 from smem_plugins.geometry import generators as gen
 from smem_plugins.geometry.nurbs import NurbsSurface
 
@@ -221,10 +222,8 @@ def test_generator_sources_declare_every_argument():
         assert issubclass(cls, GeometrySource) and cls.kind == "geometry" and cls.doc()
         fn = expected[cls.type]
         names = fn.__code__.co_varnames[: fn.__code__.co_argcount]
-        from smem_core.stages.geometry import SHARED_PARAMS
-
-        own = {k: v for k, v in cls.params.items() if k not in SHARED_PARAMS}
-        assert list(own) == list(names)
+        own = {k: v for k, v in cls.params.items() if k not in SHARED_PARAMS}  # every source has the placement ones
+        assert list(cls.params) == list(names) + list(SHARED_PARAMS)
         for name, prm in own.items():
             assert not prm.required and prm.doc
             assert prm.default == pytest.approx(fn.__defaults__[names.index(name)])
