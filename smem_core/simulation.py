@@ -292,7 +292,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     writers = sc.stages("output")
     res = int(sc.get("tessellation.resolution", 8))
     for w in writers:
-        w.open(run, model, res)
+        w.open(run, model, res, scene=sc)
     energies: list[dict] = []
 
     def write_frame(frame: int, state: State) -> None:

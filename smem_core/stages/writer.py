@@ -1,7 +1,7 @@
 """Output writers: deformed NURBS, meshes, previews, written frame by frame into the run folder.
 
 A writer's life: constructed from its scene object (only stores the config),
-then ``open(run, model, tessellation_resolution)`` once, ``write_frame(frame,
+then ``open(run, model, tessellation_resolution, scene=...)`` once, ``write_frame(frame,
 time, q)`` for every frame in order (the writer decides which it writes, by
 default every ``every``-th), and ``close()`` after the last frame. All files go
 through :meth:`RunFolder.write_file <smem_core.output.RunFolder.write_file>`
@@ -9,6 +9,9 @@ through :meth:`RunFolder.write_file <smem_core.output.RunFolder.write_file>`
 ``frames/<type>/``. When the run is resumed, ``open`` sees
 ``run.resumed`` and the frames already complete (``run.completed_frames()``);
 files of later frames have already been removed by the run folder.
+``scene`` (the run's :class:`~smem_core.scene.Scene`, or None outside a run)
+gives writers what they record about the run: length unit, time step, steps
+per frame.
 """
 from __future__ import annotations
 
@@ -17,12 +20,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..errors import SmemError
 from ..output import frame_name
 from .base import Stage
 
 if TYPE_CHECKING:
     from ..geometry import Model
     from ..output import RunFolder
+    from ..scene import Scene
 
 
 class Writer(Stage):
@@ -30,15 +35,22 @@ class Writer(Stage):
 
     kind = "writer"
 
-    def open(self, run: "RunFolder", model: "Model", tessellation_resolution: int = 8) -> None:
+    def open(self, run: "RunFolder", model: "Model", tessellation_resolution: int = 8,
+             scene: "Scene | None" = None) -> None:
         """Start writing into ``run`` for ``model`` (whose stacked control points are the frames'
-        ``q``); ``tessellation_resolution``: subdivisions per knot span for tessellated output."""
+        ``q``); ``tessellation_resolution``: subdivisions per knot span for tessellated output;
+        ``scene``: the scene being run (None: a writer used on its own)."""
         if int(tessellation_resolution) < 1:
             raise ValueError(f"tessellation_resolution must be >= 1, got {tessellation_resolution!r}")
+        self.scene = scene
         self.run = run
         self.model = model
         self.tessellation_resolution = int(tessellation_resolution)
-        self.folder: Path = run.writer_folder(self.type)
+        try:
+            self.folder: Path = run.writer_folder(self.type)
+        except OSError as exc:
+            raise SmemError(f'writer "{self.type}": cannot create its folder in {run.path} '
+                            f"({exc.strerror or exc}); choose an output folder you can write to") from None
         self.setup()
 
     def setup(self) -> None:
@@ -73,3 +85,12 @@ class Writer(Stage):
     def frame_path(self, frame: int, suffix: str) -> Path:
         """``frames/<type>/frame_000042<suffix>`` in the run folder."""
         return self.folder / frame_name(frame, suffix)
+
+
+def headline_files(manifest: dict) -> list[str]:
+    """What to show a user after a run: the files of the whole run (the USD file, indexes,
+    animated previews) and those of the last complete frame, run-relative paths, without
+    the ``.npz`` data writers keep to rebuild their files on resume."""
+    frames = manifest.get("frames") or []
+    files = list(manifest.get("files") or []) + (list(frames[-1].get("files") or []) if frames else [])
+    return [f for f in dict.fromkeys(files) if not f.endswith(".npz")]
