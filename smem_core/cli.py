@@ -224,7 +224,18 @@ def _cmd_run(args) -> int:
     st = result.summary.get("step_times_s", {})
     timing = f", median step {1000 * st['median']:.2f} ms" if st.get("count") else ""
     print(f"{result.status}: {result.frames} frames in {result.out}{timing}")
+    _print_outputs(result.out)
     return 0
+
+
+def _print_outputs(out: Path) -> None:
+    """Where the run's main files are: those of the whole run and of its last frame."""
+    from .output import MANIFEST
+    from .stages.writer import headline_files
+
+    files = headline_files(json.loads((Path(out) / MANIFEST).read_text(encoding="utf-8")))
+    for rel in files:
+        print(f"  {Path(out) / rel}")
 
 
 def _cmd_profile(args) -> int:

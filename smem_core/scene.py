@@ -202,12 +202,14 @@ def validate(data: Any, source: str, registry: Registry, base_dir: Path | None =
         if value is None:
             if slot.required:
                 problems.append((json_path(prefix), f"is required: {slot.doc}; registered types: {', '.join(registry.types(slot.kind))}"))
-            elif slot.default is not None and slot.default["type"] not in registry.types(slot.kind):
-                problems.append((
-                    json_path(prefix),
-                    f"is not given and its default {slot.kind} type {slot.default['type']!r} is not registered "
-                    f"(a blocked plugin?); registered types: {', '.join(registry.types(slot.kind)) or 'none'}",
-                ))
+            elif slot.default is not None:
+                for d in (slot.default if slot.many else [slot.default]):
+                    if d["type"] not in registry.types(slot.kind):
+                        problems.append((
+                            json_path(prefix),
+                            f"is not given and its default {slot.kind} type {d['type']!r} is not registered "
+                            f"(a blocked plugin?); registered types: {', '.join(registry.types(slot.kind)) or 'none'}",
+                        ))
             continue
         items = value if slot.many else [value]
         if slot.many and not isinstance(value, list):

@@ -17,7 +17,7 @@ class Slot:
     """A place in the scene that selects stages of one kind.
 
     path: dotted location (``"kinematics.weights"``); many: a list of stages;
-    default: what an absent slot becomes (``None``: stays absent).
+    default: what an absent slot becomes (``None``: stays absent; a list for a ``many`` slot).
     """
 
     path: str
@@ -37,7 +37,10 @@ SLOTS: tuple[Slot, ...] = (
     Slot("boundary_conditions", "boundary_condition", "pinned or prescribed control points", many=True),
     Slot("loads", "load", "external forces", many=True),
     Slot("integrator", "integrator", "time integrator or static solver; a scene without one is preprocessed only"),
-    Slot("output", "writer", "what a run writes, frame by frame", many=True),
+    Slot("output", "writer", "what a run writes, frame by frame; absent: the run as one USD file, the last "
+         "frame as .3dm (its NURBS parts) and previews of the motion (PNG, GIF); [] writes only checkpoints",
+         many=True, default=[{"type": "usd"}, {"type": "rhino3dm", "last_only": True, "other_parts": "skip"},
+                             {"type": "png"}]),
 )
 
 #: plain parameters, by section ("" = top level)

@@ -4,6 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+import warnings
+
 import numpy as np
 
 from smem_core.errors import GeometryError
@@ -12,6 +14,8 @@ from smem_core.params import Param
 from smem_core.stages import Writer
 
 EVERY = Param("integer", "write every n-th frame", default=1, minimum=1)
+LAST_ONLY = Param("boolean", "write only the last frame of the run, when it ends (instead of every n-th)",
+                  default=False)
 
 
 class ModelFileWriter(Writer):
@@ -26,38 +30,77 @@ class ModelFileWriter(Writer):
 
     def setup(self) -> None:
         self._write_model = self.model_writer()
+        self._last: tuple[int, np.ndarray] | None = None
+
+    def wants(self, frame: int) -> bool:
+        return not self.config.get("last_only", False) and super().wants(frame)
+
+    def observe(self, frame: int, time: float, q: np.ndarray) -> None:
+        if self.config.get("last_only", False):
+            self._last = (frame, q.copy())
 
     def write(self, frame: int, time: float, q: np.ndarray) -> None:
         moved = self.model.with_control_points(q)
         self.run.write_file(self.frame_path(frame, self.suffix), lambda tmp: self._write_model(moved, tmp), frame=frame)
+
+    def close(self) -> None:
+        """With ``last_only``: write the last complete frame (from its checkpoint after a resume
+        that wrote no new frame)."""
+        if not self.config.get("last_only", False):
+            return
+        last = self.run.last_complete_frame()
+        if last is None:
+            return
+        if self._last is not None and self._last[0] == last:
+            q = self._last[1]
+        else:
+            q = np.asarray(self.run.load_state(last)["q"], dtype=float).reshape(-1, 3)
+        self.write(last, self.run.frame_time(last), q)
 
 
 class Rhino3dmWriter(ModelFileWriter):
     """Deformed NURBS as one .3dm file per frame (the input surfaces with moved control points)."""
 
     type = "rhino3dm"
-    params = {"every": EVERY}
+    params = {
+        "every": EVERY,
+        "last_only": LAST_ONLY,
+        "other_parts": Param("string", "parts that are not NURBS (meshes): error, or skip them (with a warning; "
+                             "no file when no part is NURBS)", default="error", choices=("error", "skip")),
+    }
     suffix = ".3dm"
 
     def setup(self) -> None:
         others = [f"{i} ({p.family})" for i, p in enumerate(self.model.parts) if p.family != "nurbs"]
-        if others:
+        self._nurbs = [i for i, p in enumerate(self.model.parts) if p.family == "nurbs"]
+        if others and self.config.get("other_parts", "error") == "error":
             raise GeometryError(
                 'writer "rhino3dm" writes NURBS surfaces; parts ' + ", ".join(others)
-                + ' are not NURBS (use the "smem_json" writer for them)', source=self.model.source)
+                + ' are not NURBS (use the "smem_json" writer for them, or "other_parts": "skip")',
+                source=self.model.source)
+        if others:
+            warnings.warn('writer "rhino3dm": parts ' + ", ".join(others) + " are not NURBS and are left out"
+                          + ("" if self._nurbs else "; no part is NURBS, so no .3dm file is written"), stacklevel=2)
         super().setup()
+
+    def write(self, frame: int, time: float, q: np.ndarray) -> None:
+        if self._nurbs:
+            super().write(frame, time, q)
 
     def model_writer(self):
         from ..geometry.rhino import write_3dm
 
-        return write_3dm
+        if len(self._nurbs) == len(self.model.parts):
+            return write_3dm
+        keep = self._nurbs
+        return lambda model, path: write_3dm(Model(parts=[model.parts[i] for i in keep], source=model.source), path)
 
 
 class SmemJsonWriter(ModelFileWriter):
     """Deformed model as one smem JSON model file per frame."""
 
     type = "smem_json"
-    params = {"every": EVERY}
+    params = {"every": EVERY, "last_only": LAST_ONLY}
     suffix = ".json"
 
     def model_writer(self):
