@@ -86,7 +86,7 @@ def test_builtin_writers_are_registered_and_available():
         assert reg.get("writer", cls.type) is cls
         assert cls.available
         cls.require_available()
-    assert {c.type for c in WRITERS} == {"rhino3dm", "smem_json", "vtu", "png"}
+    assert {c.type for c in WRITERS} == {"rhino3dm", "smem_json", "vtu", "usd", "png"}
 
 
 # --------------------------------------------------------------------------- model files
@@ -208,35 +208,39 @@ def test_png_previews_of_chosen_frames(tmp_path):
     model = box()
     run = RunFolder(tmp_path / "run")
     run.begin("h")
-    (w,) = open_writers(run, model, [{"type": "png", "frames": [0, 2, -1, -2, -5, 40], "size": 160}])
+    (w,) = open_writers(run, model, [{"type": "png", "frames": [0, 2, -1, -2, -5, 40], "size": 160,
+                                      "animation_size": 96}])
     folder = tmp_path / "run" / "frames" / "png"
     simulate(run, model, [w], range(5))
-    # positive frames as they come; the ones counted from the end wait for close
-    assert sorted(p.name for p in folder.iterdir()) == [frame_name(0, ".png"), frame_name(2, ".png")]
+    # nothing is drawn before the run's motion is known: only the kept frames
+    assert sorted(p.name for p in folder.iterdir()) == [frame_name(k, ".npz") for k in range(5)]
     with pytest.warns(UserWarning, match="40"):
         w.close()
     names = [frame_name(k, ".png") for k in (0, 2, 3, 4)]  # -1 -> 4, -2 -> 3, -5 -> 0 (already drawn)
-    assert sorted(p.name for p in folder.iterdir()) == names
+    assert sorted(p.name for p in folder.glob("*.png")) == names
     for name in names:
         assert _is_png(folder / name)
         img = matplotlib.image.imread(folder / name)
-        assert img.shape[:2] == (160, 160)
+        assert img.shape[1] == 160
         assert img[..., :3].std() > 0.01  # something is drawn
+    assert (folder / "preview.gif").is_file()
     run.finish({})
     m = json.loads((tmp_path / "run" / "run.json").read_text())
-    assert m["frames"][4]["files"] == ["frames/png/" + frame_name(4, ".png")]
+    assert m["frames"][4]["files"] == ["frames/png/" + frame_name(4, ".npz"), "frames/png/" + frame_name(4, ".png")]
+    assert "frames/png/preview.gif" in m["files"]
 
 
 def test_png_pictures_differ_when_the_model_moves(tmp_path):
     model = box()
-    run = written([{"type": "png", "frames": [0, 1], "size": 96}], model, tmp_path, n_frames=2)
+    run = written([{"type": "png", "frames": [0, 1], "size": 96, "animation": False}], model, tmp_path, n_frames=2)
     a, b = (matplotlib.image.imread(run.path / "frames" / "png" / frame_name(k, ".png")) for k in (0, 1))
     assert np.abs(a - b).max() > 0.1
 
 
 # --------------------------------------------------------------------------- crash and resume
 
-ALL = [{"type": "rhino3dm"}, {"type": "smem_json"}, {"type": "vtu"}, {"type": "png", "frames": [1, -1], "size": 96}]
+ALL = [{"type": "rhino3dm"}, {"type": "smem_json"}, {"type": "vtu"}, {"type": "usd"},
+       {"type": "png", "frames": [1, -1], "size": 96, "animation_size": 64}]
 
 
 def check_listed_files(run_path, model: Model) -> dict:
@@ -254,11 +258,14 @@ def check_listed_files(run_path, model: Model) -> dict:
                 np.testing.assert_array_equal(meshio.read(p).points, stacked_vertices(model, q))
             elif p.suffix == ".png":
                 assert _is_png(p)
+            elif p.suffix == ".npz":  # what the USD and PNG writers keep to draw at the end
+                np.testing.assert_array_equal(np.load(p)["q"], q)
             else:
                 raise AssertionError(f"unexpected file {rel}")
     for rel in m["files"]:
-        for _, name in read_pvd(run_path / rel):
-            assert (run_path / rel).parent.joinpath(name).is_file()
+        if rel.endswith(".pvd"):
+            for _, name in read_pvd(run_path / rel):
+                assert (run_path / rel).parent.joinpath(name).is_file()
     leftovers = [p for p in run_path.rglob(".*") if p.is_file()]
     assert not leftovers, leftovers
     return m
@@ -314,10 +321,18 @@ def test_crash_inside_a_writer_keeps_complete_frames_and_resume_continues(tmp_pa
     for kind, ext in (("rhino3dm", ".3dm"), ("smem_json", ".json"), ("vtu", ".vtu")):
         names = sorted(p.name for p in (root / "frames" / kind).glob("frame_*"))
         assert names == [frame_name(k, ext) for k in range(6)]
-    assert sorted(p.name for p in (root / "frames" / "png").iterdir()) == [frame_name(k, ".png") for k in (1, 5)]
+    assert sorted(p.name for p in (root / "frames" / "png").glob("*.png")) == [frame_name(k, ".png") for k in (1, 5)]
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(root / "frames" / "usd" / "model.usdc"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/smem/body_0/mesh"))
+    assert mesh.GetPointsAttr().GetTimeSamples() == list(range(6))
+    for k in range(6):
+        np.testing.assert_array_equal(np.asarray(mesh.GetPointsAttr().Get(k)),
+                                      stacked_vertices(model, moved(model, k)).astype(np.float32))
 
 
-def test_png_last_frame_after_resume_without_new_frames_comes_from_checkpoint(tmp_path):
+def test_last_only_writes_the_last_frame_also_after_a_resume_without_new_frames(tmp_path):
     model = box()
     root = tmp_path / "run"
     run = RunFolder(root)
@@ -326,9 +341,23 @@ def test_png_last_frame_after_resume_without_new_frames_comes_from_checkpoint(tm
     run.stop()
     again = RunFolder(root)
     again.begin("h", resume=True)
-    (w,) = open_writers(again, model, [{"type": "png", "frames": [-1], "size": 96}])
-    w.close()
-    assert _is_png(root / "frames" / "png" / frame_name(2, ".png"))
+    (w,) = open_writers(again, model, [{"type": "rhino3dm", "last_only": True}])
+    w.close()  # from frame 2's checkpoint
+    assert [p.name for p in (root / "frames" / "rhino3dm").iterdir()] == [frame_name(2, ".3dm")]
+    np.testing.assert_array_equal(read_3dm(root / "frames" / "rhino3dm" / frame_name(2, ".3dm")).control_points(),
+                                  moved(model, 2))
+
+
+def test_rhino3dm_can_skip_mesh_parts(tmp_path):
+    mesh = TriangleMeshPart(np.eye(3), np.array([[0, 1, 2]]), name="tri")
+    model = Model(parts=box(divisions=1).parts + [mesh])
+    run = RunFolder(tmp_path)
+    run.begin("h")
+    with pytest.warns(UserWarning, match="6 \\(mesh\\).*left out"):
+        (w,) = open_writers(run, model, [{"type": "rhino3dm", "other_parts": "skip"}])
+    simulate(run, model, [w], range(2))
+    back = read_3dm(tmp_path / "frames" / "rhino3dm" / frame_name(1, ".3dm"))
+    np.testing.assert_array_equal(back.control_points(), moved(model, 1)[:model.offsets()[6]])
 
 
 def test_resume_with_a_different_scene_hash_fails_clearly(tmp_path):
