@@ -74,7 +74,7 @@ SECTIONS: dict[str, dict[str, Param]] = {
         "error": Param(
             "string", "what the error term compares with the surface: blend (the paper: the blended map) or own "
             "(each part's own polynomial; held parts keep the blended map with kappa_held; docs/convergence.md)",
-            default="blend", choices=("blend", "own"),
+            default="blend", choices=("blend", "own", "kernel"),
         ),
         "kappa_held": Param(
             "number", "with error = own: the held parts' term gamma_D = kappa_held E / l_p (l_p: the part's size)",

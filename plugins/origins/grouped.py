@@ -115,7 +115,15 @@ class GroupedOrigins(OriginStrategy):
         total = sum(area.values()) or 1.0
         merges = 0
         while True:
-            todo = [g for g in groups if rank[g][0] < 4 or rank[g][1] < full]
+            import os
+            ratio = float(os.environ.get("SMEM_GROUP_ASPECT", "0"))
+            def thin(g):
+                if ratio <= 0:
+                    return False
+                pts = np.concatenate([samples[p].points for p in groups[g]])
+                ext = np.sort(pts.max(axis=0) - pts.min(axis=0))
+                return ext[0] < ratio * ext[2]
+            todo = [g for g in groups if rank[g][0] < 4 or rank[g][1] < full or thin(g)]
             if not todo:
                 break
             g = min(todo, key=lambda h: (rank[h][1], rank[h][0], _tie(area[h] / total), h))

@@ -159,19 +159,29 @@ class MechanicalSystem:
         # error matrices
         a = dm.sample_areas
         sp_part = dm.sample_parts
-        if error == "own":
-            from ..kinematics.coupling import gamma_matrix, held_parts, part_diagonals
+        if error in ("own", "kernel"):
+            from ..kinematics.coupling import gamma_matrix, held_parts, kernel_complement, part_diagonals
 
             held = held_parts(dm.part_offsets, fixed)
             gamma_held = float(kappa_held) * E_part / part_diagonals(dm.q0, dm.part_offsets)
-            E_gamma = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, gamma_held, held)
             D = sp.csr_matrix(dm.So - dm.J)
+            if error == "own":
+                E_gamma = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, gamma_held, held)
+                E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
+            else:
+                zero = np.zeros_like(gamma)
+                A_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held)
+                A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held)
+                E_gamma = sp.csr_matrix(kernel_complement(A_free, dm.Pi)) + A_held
+                # the error's mass acts on the surface modes alone too (gamma / mu is one number per part)
+                M_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, mu, zero, held)
+                E_mu = sp.csr_matrix(kernel_complement(M_free, dm.Pi))
         elif error == "blend":
             D = sp.csr_matrix(dm.Sq - dm.J)
             E_gamma = sp.csr_matrix(D.T @ sp.diags(a * gamma[sp_part]) @ D)
+            E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
         else:
-            raise SmemError(f"{where['coupling']}.error: {error!r} is not one of 'blend', 'own'")
-        E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
+            raise SmemError(f"{where['coupling']}.error: {error!r} is not one of 'blend', 'own', 'kernel'")
         mass_rho = sp.csr_matrix(dm.Gq.T @ sp.diags(rho * v) @ dm.Gq)
         mass_scalar = sp.csr_matrix(mass_rho + 2.0 * E_mu)
         elastic = ElasticTerm(dm.G, dm.Pi, v, assignments, q0=dm.q0)

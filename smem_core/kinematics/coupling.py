@@ -94,3 +94,36 @@ def gamma_matrix(So: sp.csr_matrix, Sq: sp.csr_matrix, J: sp.csr_matrix, areas: 
         D_blend = sp.csr_matrix(Sq - J)
         out = out + sp.csr_matrix(D_blend.T @ sp.diags(g_held) @ D_blend)
     return sp.csr_matrix(out)
+
+
+#: a kernel direction of Pi is one whose singular value is below this fraction of the largest
+KERNEL_TOLERANCE = 1e-10
+
+
+def kernel_basis(Pi: sp.csr_matrix) -> np.ndarray:
+    """(N, k) orthonormal basis of the kernel of the scalar fitting operator ``Pi`` (n_z, N): the control-point
+    motions that no part's polynomial sees (dense SVD)."""
+    M = Pi.toarray() if sp.issparse(Pi) else np.asarray(Pi, dtype=float)
+    _, s, Vt = np.linalg.svd(M, full_matrices=True)
+    r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size else 0.0)))
+    return Vt[r:].T
+
+
+def kernel_complement(A: sp.csr_matrix, Pi: sp.csr_matrix) -> np.ndarray:
+    """Dense scalar (N, N) ``A K (K^T A K)^+ K^T A``: the part of the error form ``q^T A q`` that motions in the
+    kernel ``K`` of ``Pi`` can remove.
+
+    For control points q with coefficients ``z = Pi q`` the own error ``q^T A q`` splits into what the best
+    surface for z still leaves (the NURBS cannot follow every polynomial motion exactly: a quadratic motion of a
+    rational circle is not a rational quadratic with the same weights) and what a surface mode adds on top.
+    The first part depends on z alone, so penalising it stiffens the fits by kappa (measured on a refined
+    cylinder: the tip moved 1.9 points over kappa = 1 ... 100). This form is the second part only: it is zero for
+    the best surface of every z, so it exerts no force on the fits, and it is positive on every surface mode
+    that the own error sees (``K^T A K`` positive definite).
+    """
+    K = kernel_basis(Pi)
+    if K.shape[1] == 0:
+        return np.zeros(A.shape)
+    AK = np.asarray(A @ K)
+    S = K.T @ AK
+    return AK @ np.linalg.pinv(0.5 * (S + S.T), rcond=1e-12, hermitian=True) @ AK.T

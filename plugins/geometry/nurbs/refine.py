@@ -85,3 +85,14 @@ def split_part(part, nu: int, nv: int) -> list:
             pieces.append(_from_splipy(s, f"{part.name}[{i},{j}]"))
     return pieces
 
+
+
+def insert_knots(part, nu: int, nv: int):
+    """The same surface with ``nu - 1`` (``nv - 1``) knots inserted in every knot span along u (v), evenly;
+    one part, more control points (the continuity across the new knots is that of the surface)."""
+    s = _to_splipy(part)
+    if nu > 1:
+        s.refine(int(nu) - 1, direction=0)
+    if nv > 1:
+        s.refine(int(nv) - 1, direction=1)
+    return _from_splipy(s, part.name)
