@@ -129,13 +129,27 @@ def hash_scene(scene: Any, files: Iterable[str | os.PathLike] = ()) -> str:
     files the scene refers to, so that an edited model changes the hash.
     """
     h = hashlib.sha256()
-    h.update(json.dumps(json_safe(scene), sort_keys=True, separators=(",", ":")).encode("utf-8"))
+    h.update(json.dumps(json_safe(_tag_non_finite(scene)), sort_keys=True, separators=(",", ":")).encode("utf-8"))
     for f in files:
         h.update(b"\0file\0")
         with open(f, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 h.update(chunk)
     return h.hexdigest()
+
+
+def _tag_non_finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by a tagged string, so that :func:`json_safe`
+    (which writes them as null) cannot make NaN, Infinity and null hash alike."""
+    if isinstance(value, dict):
+        return {k: _tag_non_finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_tag_non_finite(v) for v in value]
+    if isinstance(value, (float, np.floating)) and not math.isfinite(float(value)):
+        return f"\0non-finite\0{float(value)!r}"
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+        return _tag_non_finite(value.tolist())
+    return value
 
 
 def _now() -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -172,10 +173,36 @@ def _read(source: str | Path | dict) -> tuple[dict, str, Path]:
     return data, name, path.resolve().parent
 
 
+def non_finite(data: Any, prefix: list | None = None) -> list[tuple[str, str]]:
+    """``(json_path, message)`` of every NaN, Infinity or -Infinity anywhere in ``data``.
+
+    Python's json reads these tokens as floats, and JSON schema's range checks
+    pass NaN (every comparison with it is false), so they are looked for here,
+    in every section and stage, before any schema is applied.
+    """
+    out: list[tuple[str, str]] = []
+    stack = [(list(prefix or []), data)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, float) and not math.isfinite(value):
+            text = "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+            out.append((json_path(path), f"{text} is not allowed: every number in a scene must be finite "
+                                         "(a non-finite number is not valid here)"))
+        elif isinstance(value, dict):
+            stack += [(path + [k], v) for k, v in value.items()]
+        elif isinstance(value, (list, tuple)):
+            stack += [(path + [i], v) for i, v in enumerate(value)]
+    return sorted(out)
+
+
 def validate(data: Any, source: str, registry: Registry, base_dir: Path | None = None) -> list[tuple[str, str]]:
     """Every problem of a raw scene dict, as ``(json_path, message)``; empty when valid."""
     if not isinstance(data, dict):
         return [("$", f"a scene is a JSON object, not {type(data).__name__}")]
+    bad_numbers = non_finite(data)
+    if bad_numbers:
+        # the schema messages about the same values would only repeat them less clearly
+        return bad_numbers
     problems: list[tuple[str, str]] = []
     # sections: known keys only, plain parameters by their schema
     for section, params in SECTIONS.items():
