@@ -2,6 +2,8 @@
 
 Every command exits with status 0 on success and 2 on bad input (the message
 names the file, JSON path or part); ``--debug`` shows the traceback instead.
+``smem run`` exits with 3 when the run diverged (a monitor limit was broken)
+and with 130 when it was stopped by Ctrl-C or SIGTERM.
 """
 from __future__ import annotations
 
@@ -224,7 +226,7 @@ def _cmd_run(args) -> int:
     st = result.summary.get("step_times_s", {})
     timing = f", median step {1000 * st['median']:.2f} ms" if st.get("count") else ""
     print(f"{result.status}: {result.frames} frames in {result.out}{timing}")
-    return 0
+    return 130 if result.status == "stopped" else 0
 
 
 def _cmd_profile(args) -> int:
@@ -353,6 +355,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except SmemError as exc:
+        if args.debug:
+            raise
+        code = int(getattr(exc, "exit_code", 2))
+        print(f"smem: {'diverged' if code == 3 else 'error'}: {exc}", file=sys.stderr)
+        return code
+    except OSError as exc:  # the file system refused (full disk, permissions): no traceback, the path is named
         if args.debug:
             raise
         print(f"smem: error: {exc}", file=sys.stderr)

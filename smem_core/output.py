@@ -14,16 +14,25 @@ and then the manifest that lists it are on disk (:meth:`RunFolder.frame_done`),
 so a run killed during frame ``N`` keeps frames ``0 .. N-1`` valid and listed,
 and never a half-written file. Frames are numbered from 0 (frame 0 is usually
 the initial state); times are simulated times in seconds.
+
+A live run holds a lock on its folder (``.smem-run.lock``, an advisory ``flock``
+on a file that names the holder's PID): a second run into the folder, with or
+without ``--overwrite`` or ``--resume``, is refused with that PID. The kernel
+drops the lock when the holder dies (even by ``kill -9``), so a lock file left
+behind by a dead run is stale and taken over. No file is written, read or
+removed through a symbolic link that leads out of the run folder.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import hashlib
 import json
 import math
 import os
 import re
 import shutil
+import socket
 import tempfile
 import time as _time
 from dataclasses import asdict, is_dataclass
@@ -35,6 +44,7 @@ import numpy as np
 from .errors import SmemError
 
 MANIFEST = "run.json"
+LOCK = ".smem-run.lock"
 SUMMARY = "summary.json"
 STATE_DIR = "state"
 FRAMES_DIR = "frames"
@@ -42,7 +52,7 @@ FRAMES_DIR = "frames"
 RUN_ENTRIES = (MANIFEST, SUMMARY, STATE_DIR, FRAMES_DIR)
 FORMAT = "smem-run"
 VERSION = 1
-STATUSES = ("running", "finished", "stopped", "failed")
+STATUSES = ("running", "finished", "stopped", "diverged", "failed")
 
 _FRAME_FILE = re.compile(r"^frame_(\d+)\.")
 _TEMP_FILE = re.compile(r"^\..+\.tmp[^/]*$")
@@ -156,6 +166,40 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+def _read_lock(fd: int) -> dict:
+    """What a lock file says about its holder (``pid``, ``host``, ``since``); {} when unreadable."""
+    try:
+        data = json.loads(os.pread(fd, 4096, 0).decode("utf-8") or "{}")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _alive(holder: dict) -> bool:
+    """Whether the process a lock file names still runs (on another host: assumed alive)."""
+    pid = holder.get("pid")
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    if holder.get("host") not in (None, socket.gethostname()):
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _locked_message(folder: Path, lock: Path, holder: dict) -> str:
+    pid = holder.get("pid", "unknown")
+    host = f" on {holder['host']}" if holder.get("host") else ""
+    since = f" since {holder['since']}" if holder.get("since") else ""
+    return (f"{folder}: is in use by a running smem run (PID {pid}{host}{since}; lock {lock}); the folder is neither "
+            f"overwritten nor resumed while that run goes on: wait for it to end, stop it (Ctrl-C or kill {pid}), "
+            "or choose another --out")
+
+
 # --------------------------------------------------------------------------- the run folder
 
 
@@ -176,8 +220,28 @@ class RunFolder:
         self._writer_folders: dict[str, int] = {}
         self._resumed = False
         self._clock = 0.0
+        self._lock_fd: int | None = None
+        self.stale_lock: dict | None = None  #: the lock file of a dead run that begin took over
 
     # ------------------------------------------------------------------ paths
+
+    def inside(self, path: str | os.PathLike) -> Path:
+        """``path`` (absolute, or relative to the run folder) after checking that it does not lead
+        through a symbolic link out of the run folder; raises :class:`RunFolderError` if it does."""
+        target = Path(path) if Path(path).is_absolute() else self.path / path
+        root = os.path.realpath(self.path)
+        real = os.path.realpath(target)
+        if os.path.commonpath([root, real]) != root:
+            link = target
+            for parent in [target, *target.parents]:
+                if parent.is_symlink():
+                    link = parent
+                if parent == self.path:
+                    break
+            raise RunFolderError(
+                f"{link}: a symbolic link to {os.path.realpath(link)}, outside the run folder {self.path}; smem "
+                "does not write, read or delete through it: remove the link or choose another --out")
+        return target
 
     @property
     def manifest_path(self) -> Path:
@@ -195,7 +259,7 @@ class RunFolder:
             raise ValueError(f"writer folder name {name!r}: use letters, digits, '_', '-', '.'")
         n = self._writer_folders.get(name, 0) + 1
         self._writer_folders[name] = n
-        folder = self.path / FRAMES_DIR / (name if n == 1 else f"{name}_{n}")
+        folder = self.inside(self.path / FRAMES_DIR / (name if n == 1 else f"{name}_{n}"))
         folder.mkdir(parents=True, exist_ok=True)
         return folder
 
@@ -237,7 +301,7 @@ class RunFolder:
         if last is None or not 0 <= frame <= last:
             done = "no frame is complete" if last is None else f"frames 0..{last} are complete"
             raise RunFolderError(f"{self.path}: no checkpoint of frame {frame} ({done})")
-        p = self.state_path(frame)
+        p = self.inside(self.state_path(frame))
         if not p.is_file():
             raise RunFolderError(f"{p}: checkpoint of complete frame {frame} is missing; the run cannot resume "
                                  "from it (start again without --resume, with overwrite)")
@@ -259,17 +323,92 @@ class RunFolder:
         first. A fresh run in a non-empty folder is an error otherwise, and so is
         any non-empty folder that is not a run folder.
         """
-        if resume:
-            self._begin_resume(scene_hash)
-        else:
-            self._begin_fresh(scene_hash, source, overwrite)
+        created = not self.path.exists()
+        try:
+            self._lock()
+            if resume:
+                self._begin_resume(scene_hash)
+            else:
+                self._begin_fresh(scene_hash, source, overwrite)
+        except BaseException as exc:
+            self.release()
+            if created and self.path.is_dir() and not any(self.path.iterdir()):
+                self.path.rmdir()
+            if isinstance(exc, OSError):
+                raise RunFolderError(f"{self.path}: cannot use the folder for the run's output: {exc}; choose a "
+                                     "folder that can be written") from None
+            raise
         self._clock = _time.perf_counter()
         return self.last_complete_frame()
+
+    @property
+    def locked(self) -> bool:
+        """True while this object holds the folder's lock."""
+        return self._lock_fd is not None
+
+    def _lock(self) -> None:
+        """Take the folder's lock (creating the folder), or raise :class:`RunFolderError` naming the holder."""
+        import fcntl
+
+        if self._lock_fd is not None:
+            return
+        if self.path.exists() and not self.path.is_dir():
+            raise RunFolderError(f"{self.path}: exists and is not a folder; choose a folder for the run's output")
+        self.path.mkdir(parents=True, exist_ok=True)
+        lock = self.inside(self.path / LOCK)
+        while True:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _read_lock(fd)
+                os.close(fd)
+                raise RunFolderError(_locked_message(self.path, lock, holder)) from None
+            except OSError as exc:  # a file system without flock: fall back on the PID the file names
+                if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                    os.close(fd)
+                    raise
+                holder = _read_lock(fd)
+                if holder.get("pid") not in (None, os.getpid()) and _alive(holder):
+                    os.close(fd)
+                    raise RunFolderError(_locked_message(self.path, lock, holder)) from None
+            # the holder may have removed the file between our open and flock: lock the file that is there
+            try:
+                same = os.stat(lock, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        old = _read_lock(fd)
+        self.stale_lock = old if old.get("pid") not in (None, os.getpid()) else None
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "since": _now()}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+        self._lock_fd = fd
+
+    def __del__(self):
+        self.release()
+
+    def release(self) -> None:
+        """Give the folder's lock up (removing the lock file); nothing when it is not held.
+        :meth:`end`, :meth:`stop` and :meth:`fail` release it too."""
+        fd, self._lock_fd = getattr(self, "_lock_fd", None), None
+        if fd is None:
+            return
+        try:
+            lock = self.path / LOCK
+            if os.stat(lock, follow_symlinks=False).st_ino == os.fstat(fd).st_ino:
+                lock.unlink()
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
 
     def _begin_fresh(self, scene_hash: str, source: str, overwrite: bool) -> None:
         if self.path.exists() and not self.path.is_dir():
             raise RunFolderError(f"{self.path}: exists and is not a folder; choose a folder for the run's output")
-        entries = sorted(p.name for p in self.path.iterdir()) if self.path.is_dir() else []
+        entries = sorted(p.name for p in self.path.iterdir() if p.name != LOCK) if self.path.is_dir() else []
         if entries:
             if MANIFEST not in entries:
                 raise RunFolderError(
@@ -280,8 +419,10 @@ class RunFolder:
                     f"{self.path}: holds a previous run; resume it (--resume), allow overwriting it "
                     "(--overwrite), or choose another folder")
             for name in RUN_ENTRIES:
-                p = self.path / name
-                if p.is_dir():
+                p = self.inside(self.path / name)
+                if p.is_symlink():  # a link that stays inside: remove the link, not what it points to
+                    p.unlink()
+                elif p.is_dir():
                     shutil.rmtree(p)
                 elif p.exists():
                     p.unlink()
@@ -315,8 +456,8 @@ class RunFolder:
         self._manifest = m
         last = self.last_complete_frame()
         self._prune_after(-1 if last is None else last)
-        summary = self.path / SUMMARY
-        if summary.exists():
+        summary = self.inside(self.path / SUMMARY)
+        if summary.exists() or summary.is_symlink():
             summary.unlink()
         m["status"] = "running"
         m["message"] = ""
@@ -326,7 +467,7 @@ class RunFolder:
         self._save_manifest()
 
     def _read_manifest(self) -> dict:
-        p = self.manifest_path
+        p = self.inside(self.manifest_path)
         if not p.is_file():
             raise RunFolderError(f"{self.path}: nothing to resume (no {MANIFEST}); run without --resume")
         try:
@@ -349,6 +490,7 @@ class RunFolder:
         for folder in [self.path / STATE_DIR, *self._frame_folders()]:
             if not folder.is_dir():
                 continue
+            self.inside(folder)
             for p in folder.iterdir():
                 k = frame_of(p.name)
                 if p.is_file() and k is not None and k > last:
@@ -381,6 +523,7 @@ class RunFolder:
         rel = self.relative(target)
         if rel.startswith("../") or rel == "..":
             raise ValueError(f"{target}: outside the run folder {self.path}")
+        self.inside(target)
         atomic_write(target, write, sync=self.sync)
         m = self._manifest
         if frame is None:
@@ -412,7 +555,7 @@ class RunFolder:
             with open(tmp, "wb") as f:
                 np.savez(f, **arrays)
 
-        atomic_write(self.state_path(frame), save, sync=self.sync)
+        atomic_write(self.inside(self.state_path(frame)), save, sync=self.sync)
         now = _time.perf_counter()
         files = self._pending.pop(int(frame), [])
         m["frames"].append({"frame": int(frame), "time": float(time), "wall_s": now - self._clock, "files": files})
@@ -424,20 +567,34 @@ class RunFolder:
         """Write ``summary.json`` (``summary`` made JSON-safe, see :func:`json_safe`; e.g. DOFs,
         quadrature points, preprocessing time per stage [s], per-step times [s], energies),
         then mark the run finished. Returns the summary's path."""
+        return self.end("finished", "", summary)
+
+    def end(self, status: str, reason: str = "", summary: dict | None = None) -> Path:
+        """End the run however it ended: write ``summary.json`` (``summary`` plus ``status`` and
+        ``reason``), then mark the manifest ``status`` with ``reason`` as its message.
+
+        status: one of ``finished``, ``stopped``, ``diverged``, ``failed``. Returns the summary's path.
+        """
+        if status not in STATUSES or status == "running":
+            raise ValueError(f"status {status!r}: one of {STATUSES[1:]}")
         self._require()
-        data = json_safe(dict(summary or {}))
-        target = atomic_write_text(self.path / SUMMARY, json.dumps(data, indent=1, allow_nan=False) + "\n", self.sync)
+        data = json_safe({**dict(summary or {}), "status": status, "reason": str(reason)})
+        target = atomic_write_text(self.inside(self.path / SUMMARY), json.dumps(data, indent=1, allow_nan=False) + "\n", self.sync)
         self._manifest["summary"] = SUMMARY
-        self._set_status("finished", "")
+        self._set_status(status, reason)
+        self.release()
         return target
 
     def stop(self, message: str = "stopped by the user") -> None:
-        """Mark the run stopped (interrupted on purpose; it can be resumed)."""
+        """Mark the run stopped (interrupted on purpose; it can be resumed) and release the lock."""
         self._set_status("stopped", message)
+        self.release()
 
     def fail(self, message: str) -> None:
-        """Mark the run failed with ``message`` (the complete frames stay valid and resumable)."""
+        """Mark the run failed with ``message`` (the complete frames stay valid and resumable) and release
+        the lock."""
         self._set_status("failed", message)
+        self.release()
 
     # ------------------------------------------------------------------ internals
 
@@ -457,4 +614,4 @@ class RunFolder:
     def _save_manifest(self) -> None:
         m = self._require()
         m["updated"] = _now()
-        atomic_write_text(self.manifest_path, json.dumps(json_safe(m), indent=1, allow_nan=False) + "\n", self.sync)
+        atomic_write_text(self.inside(self.manifest_path), json.dumps(json_safe(m), indent=1, allow_nan=False) + "\n", self.sync)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from .monitor import MONITOR_PARAMS
 from .params import Param
 
 
@@ -99,6 +100,7 @@ SECTIONS: dict[str, dict[str, Param]] = {
         ),
         "extra": Param("integer", "sample points per span and direction beyond degree + 1", default=1, minimum=0, maximum=16),
     },
+    "monitor": MONITOR_PARAMS,
     "tessellation": {
         "resolution": Param(
             "integer", "triangles' subdivisions per knot span, for ray casting and display", default=8, minimum=1, maximum=256
@@ -110,6 +112,8 @@ SECTION_DOCS = {
     "": "the scene",
     "kinematics": "the shape-matching kinematics: fit order, samples, weights and origins",
     "kinematics.samples": "surface samples used for fitting and area integrals",
+    "monitor": "limits a run is checked against; a run that breaks one stops as diverged (exit status 3), "
+               "every frame before it kept",
     "tessellation": "triangle meshes of the parts, used for ray casting and output",
     "coupling": "the error term that couples the parts' fits to their surfaces (DESIGN.md section 6)",
 }

@@ -17,10 +17,16 @@
    files, then a checkpoint (``q``, ``v`` in model units, the state in metres),
    through :class:`~smem_core.output.RunFolder`, so every frame on disk is
    complete. A progress bar (tqdm, steps/s and ETA) goes to stderr.
-4. **Stop** cleanly: Ctrl-C finishes the current frame and marks the run
-   stopped (resumable; a second Ctrl-C stops at once, the frames written stay
-   valid); a failed step or a NaN state marks it failed with the step, the
-   cause and what to change; otherwise ``summary.json`` is written.
+4. **Watch** every step (or frame, ``monitor.every``) with the
+   :class:`~smem_core.monitor.RunMonitor`: a NaN state, an inversion, a stretch or a
+   stored energy beyond the scene's ``monitor`` limits stops the run as ``diverged``
+   (:class:`DivergedError`, ``smem run`` exits with 3) before the bad state is written.
+5. **End** cleanly, however the run ends: Ctrl-C or SIGTERM finishes the current frame
+   and marks the run ``stopped`` (resumable; a second signal stops at once, the frames
+   written stay valid); a failed step marks it ``failed`` with the step, the cause and
+   what to change, and so does any other exception or an I/O error (a full disk).
+   ``summary.json`` is written in every case, with ``status`` and ``reason``, and the
+   folder's lock (see :class:`~smem_core.output.RunFolder`) is released.
 
 ``resume=True`` continues from the last complete frame's checkpoint; the
 frames it writes are those an uninterrupted run writes.
@@ -46,7 +52,8 @@ from .dynamics.discretisation import FORMAT_VERSION, Discretisation
 from .dynamics.system import MechanicalSystem
 from .errors import SmemError
 from .linalg import blas_threads
-from .output import RunFolder, atomic_write, hash_scene, json_safe
+from .monitor import RunMonitor, Trip
+from .output import RunFolder, RunFolderError, atomic_write, hash_scene, json_safe
 from .scene import Scene, load_scene
 from .stages.integrator import State, StepError
 
@@ -56,6 +63,17 @@ LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
 
 class SimulationError(SmemError):
     """A run that could not go on; its message names the step, the cause and what to change."""
+
+
+class DivergedError(SimulationError):
+    """A run whose state broke a monitor limit (see :mod:`smem_core.monitor`); ``smem run`` exits with 3."""
+
+    exit_code = 3
+
+    def __init__(self, message: str, *, step: int, quantity: str):
+        self.step = int(step)
+        self.quantity = quantity
+        super().__init__(message)
 
 
 def cache_dir() -> Path:
@@ -204,28 +222,34 @@ class RunResult:
 
 
 class _Interrupt:
-    """Ctrl-C during the loop: the first asks to stop after the current frame, a second stops now."""
+    """Ctrl-C (SIGINT) or SIGTERM during a run: the first asks to stop after the current frame,
+    a second stops now (as :class:`KeyboardInterrupt`)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self, log):
-        self.requested = False
+        self.requested: str | None = None
         self.log = log
-        self._old = None
+        self._old: dict = {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handler)
         return self
 
     def _handler(self, signum, frame):
+        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
         if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
+            raise KeyboardInterrupt(name)
+        self.requested = name
         if self.log:
-            self.log("interrupt: stopping after the current frame (press Ctrl-C again to stop at once)")
+            self.log(f"interrupt ({name}): stopping after the current frame (send it again to stop at once)")
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
         return False
 
 
@@ -289,36 +313,56 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     run = RunFolder(out, sync=sync)
     scene_hash = hash_scene(sc.data, _geometry_files(sc))
     last = run.begin(scene_hash, resume, source=sc.source, overwrite=overwrite)
-    writers = sc.stages("output")
-    res = int(sc.get("tessellation.resolution", 8))
-    for w in writers:
-        w.open(run, model, res)
+    # from here on the run folder exists and is locked: however the run ends, it gets a summary.json and a status
+    writers: list = []
     energies: list[dict] = []
-
-    def write_frame(frame: int, state: State) -> None:
-        qm, vm = state.q / unit, state.v / unit
-        for w in writers:
-            w.write_frame(frame, state.t, qm)
-        run.frame_done(frame, state.t, {"q": qm, "v": vm, **state.arrays()})
-        lam = state.t if integrator.static else 1.0
-        e = system.energies(state.q, state.v, lam)
-        energies.append({"frame": frame, "time": state.t, **e})
-
-    if last is None:
-        state = integrator.initial_state(system)
-        write_frame(0, state)
-        frame = 0
-    else:
-        state = State.from_arrays(run.load_state(last))
-        frame = last
-        say(f"resuming after frame {last} (step {state.step} of {steps})")
     step_times: list[float] = []
-    status, message = "finished", ""
+    frame = -1 if last is None else last
+    state: State | None = None
+    monitor: RunMonitor | None = None
+    status, message = "failed", "the run ended before its first frame"
+    h = None if integrator.static else integrator.time_step(steps)
     show = sys.stderr.isatty() if progress is None else bool(progress)
-    bar = tqdm(total=steps, initial=min(state.step, steps), unit="step", file=sys.stderr, disable=not show,
-               dynamic_ncols=True, desc=sc.get("name") or "smem run", leave=True)
+    bar = None
+
+    def write_frame(k: int, st: State) -> None:
+        qm, vm = st.q / unit, st.v / unit
+        for w in writers:
+            w.write_frame(k, st.t, qm)
+        extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
+        run.frame_done(k, st.t, {"q": qm, "v": vm, **st.arrays(), **extra})
+        lam = st.t if integrator.static else 1.0
+        e = system.energies(st.q, st.v, lam)
+        energies.append({"frame": k, "time": st.t, **e})
+
+    def diverged(trip, st: State) -> DivergedError:
+        when = f"t = {st.t:.6g}" + ("" if integrator.static else " s")
+        return DivergedError(
+            f"step {st.step} ({when}): {trip.message}; the run diverged: reduce dt, stiffen the pins or the "
+            f"material, lower the loads, or change the limits in the scene's monitor section "
+            f"(frames 0..{frame} are complete in {run.path})", step=st.step, quantity=trip.quantity)
+
     try:
         with _Interrupt(log) as stop:
+            res = int(sc.get("tessellation.resolution", 8))
+            for w in sc.stages("output"):
+                w.open(run, model, res)
+                writers.append(w)
+            limits = sc.get("monitor") or {}
+            monitor = RunMonitor(system, integrator.initial_state(system), integrator.static, limits)
+            if last is None:
+                state = integrator.initial_state(system)
+                write_frame(0, state)
+                frame = 0
+            else:
+                data = run.load_state(last)
+                state = State.from_arrays(data)
+                if "monitor_work_abs" in data:
+                    monitor.work_abs = float(data["monitor_work_abs"])
+                say(f"resuming after frame {last} (step {state.step} of {steps})")
+            status, message = "finished", ""
+            bar = tqdm(total=steps, initial=min(state.step, steps), unit="step", file=sys.stderr, disable=not show,
+                       dynamic_ncols=True, desc=sc.get("name") or "smem run", leave=True)
             if stop_after_frame is not None and frame >= stop_after_frame and state.step < steps:
                 status, message = "stopped", f"stopped after frame {frame} as asked"
             while status == "finished" and state.step < steps:
@@ -326,58 +370,90 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
                 try:
                     new = integrator.step(system, state)
                 except StepError as exc:
+                    # a material evaluated where it is undefined (inverted points) or a NaN state: the run blew up
+                    quantity = ("inversion" if "det F <= 0" in str(exc) else
+                                "state" if "NaN or infinite" in exc.cause else None)
+                    if quantity is not None:
+                        raise DivergedError(f"{exc} (the run diverged; frames 0..{frame} are complete in "
+                                            f"{run.path})", step=exc.step, quantity=quantity) from None
                     raise SimulationError(f"{exc} (frames 0..{frame} are complete in {run.path})") from None
                 step_times.append(time.perf_counter() - ts)
-                if not new.is_finite():
-                    raise SimulationError(f"step {new.step}: the state became NaN or infinite; reduce dt or stiffen "
-                                          f"the pins or the material (frames 0..{frame} are complete in {run.path})")
+                at_frame = new.step % spf == 0 or new.step == steps
+                monitor.add_work(state, new, h)
+                watch = monitor.per_step(step_times[-1])
+                trip = monitor.check(new, exact=at_frame) if (watch or at_frame) else None
+                if trip is None and not new.is_finite():
+                    trip = Trip("state", "the state became NaN or infinite")
+                if trip is not None:
+                    raise diverged(trip, new)
                 state = new
                 bar.update(1)
-                if state.step % spf == 0 or state.step == steps:
+                if at_frame:
+                    write_frame(frame + 1, state)
                     frame += 1
-                    write_frame(frame, state)
                     if stop.requested:
-                        status, message = "stopped", f"stopped by the user after frame {frame}"
+                        status, message = "stopped", f"stopped by {stop.requested} after frame {frame}"
                     elif stop_after_frame is not None and frame >= stop_after_frame and state.step < steps:
                         status, message = "stopped", f"stopped after frame {frame} as asked"
-    except SimulationError as exc:
-        bar.close()
-        run.fail(str(exc))
-        _close(writers)
+    except DivergedError as exc:
+        status, message = "diverged", str(exc)
         raise
-    except KeyboardInterrupt:
-        bar.close()
-        run.stop(f"interrupted during step {state.step + 1}; frames 0..{frame} are complete")
-        _close(writers)
+    except KeyboardInterrupt as exc:
+        step = state.step + 1 if state is not None else 1
+        status, message = "stopped", (f"stopped by {exc.args[0] if exc.args else 'Ctrl-C'} during step {step}; "
+                                      f"frames 0..{frame} are complete")
         raise
-    bar.close()
-    _close(writers)
-    summary = {
-        "scene": sc.source, "name": sc.get("name"), "status": status,
+    except OSError as exc:
+        status, message = "failed", f"cannot write the run's files: {exc}"
+        raise RunFolderError(f"{run.path}: {message} (frames 0..{frame} are complete)") from None
+    except BaseException as exc:
+        status, message = "failed", (str(exc) if isinstance(exc, SmemError) else f"{type(exc).__name__}: {exc}")
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        _close(writers)
+        summary = _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_times, last, energies,
+                           monitor, t_start)
+        try:
+            run.end(status, message, summary)
+        except OSError as exc:  # a full disk: the frames listed in run.json stay valid
+            say(f"could not write {run.path / 'summary.json'}: {exc}")
+        finally:
+            run.release()
+    if status == "stopped":
+        say(message + f"; continue with: smem run {sc.source} --out {run.path} --resume")
+    return RunResult(out=run.path, status=status, frames=frame + 1, state=state, system=system,
+                     summary=json_safe({**summary, "status": status, "reason": message}), message=message)
+
+
+def _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_times, last, energies, monitor,
+             t_start) -> dict:
+    """The summary of a run, however far it got."""
+    try:
+        info = integrator.info(system)
+    except Exception as exc:  # the summary of a failed run must not fail itself
+        info = {"error": f"{type(exc).__name__}: {exc}"}
+    return {
+        "scene": sc.source, "name": sc.get("name"),
         "dofs": system.n_dofs, "free_dofs": system.n_free_dofs, "control_points": system.n_control_points,
         "parts": system.disc.n_parts, "quadrature_points": system.disc.n_points,
         "samples": int(system.disc.sample_points.shape[0]), "length_unit": sc.get("length_unit", "m"),
         "integrator": {"type": integrator.type, **integrator.config, "steps": steps, "steps_per_frame": spf,
-                       "info": integrator.info(system)},
+                       "info": info},
         "frames": frame + 1,
         "preprocessing": {"cached": pre.cached, "cache_file": str(pre.path) if pre.path else None,
                           "key": pre.key, "seconds_this_run": pre.seconds, "stages_s": pre.disc.timings,
                           "note": pre.note, "report": pre.disc.report},
         "system": {**system.report, "build_s": t_system},
         "step_times_s": {**_stats(step_times), "all": step_times},
+        "monitor": monitor.report() if monitor is not None else None,
         "resumed_after_frame": last,
         "energies": energies,
         "wall_s": time.perf_counter() - t_start,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
                     "python": platform.python_version()},
     }
-    if status == "finished":
-        run.finish(summary)
-    else:
-        run.stop(message)
-        say(message + f"; continue with: smem run {sc.source} --out {run.path} --resume")
-    return RunResult(out=run.path, status=status, frames=frame + 1, state=state, system=system,
-                     summary=json_safe(summary), message=message)
 
 
 def _close(writers) -> None:

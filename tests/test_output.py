@@ -97,6 +97,7 @@ def test_checkpoint_written_before_manifest(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         run.frame_done(2, 0.2, _state(2))
     monkeypatch.undo()
+    run.release()  # the killed process's lock goes with it
     again = RunFolder(tmp_path / "r")
     assert again.begin("h1", resume=True) == 1
     assert not (tmp_path / "r" / "state" / frame_name(2, ".npz")).exists()
@@ -188,6 +189,7 @@ def test_finish_writes_json_safe_summary(tmp_path):
     assert data == {
         "dofs": 96, "quadrature_points": 1000, "preprocessing_s": {"weights": 0.5, "fit": 1.25},
         "step_s": [0.01, 0.02], "energy": [1.0, None], "shape": [2, 3], "converged": True,
+        "status": "finished", "reason": "",
     }
     m = json.loads((tmp_path / "r" / "run.json").read_text())
     assert m["status"] == "finished" and m["summary"] == "summary.json"

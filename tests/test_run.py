@@ -203,7 +203,7 @@ def test_ctrl_c_stops_after_the_current_frame_and_the_run_resumes(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == 130, stderr  # stopped, not finished: the conventional status of Ctrl-C
     assert stdout.startswith("stopped")
     m = json.loads(manifest.read_text())
     assert m["status"] == "stopped" and 3 <= m["frames_completed"] < 4001
