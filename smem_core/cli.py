@@ -229,6 +229,29 @@ def _cmd_run(args) -> int:
     return 130 if result.status == "stopped" else 0
 
 
+def _cmd_cache(args) -> int:
+    from . import cache
+
+    if args.action == "clear":
+        n, size = cache.clear()
+        print(f"removed {n} entries ({size / 1024 ** 2:.1f} MiB) from {cache.cache_dir() / cache.SUBDIR}")
+        return 0
+    listed = cache.entries()
+    limit = cache.cache_max()
+    total = sum(e.size for e in listed)
+    if args.json:
+        print(json.dumps({"folder": str(cache.cache_dir() / cache.SUBDIR), "max_bytes": limit, "bytes": total,
+                          "entries": [{"key": e.key, "bytes": e.size, "last_used": e.last_used} for e in listed]},
+                         indent=2))
+        return 0
+    cap = "no limit" if limit is None else f"limit {limit / 1024 ** 2:.1f} MiB (SMEM_CACHE_MAX)"
+    print(f"{cache.cache_dir() / cache.SUBDIR}: {len(listed)} entries, {total / 1024 ** 2:.1f} MiB, {cap}")
+    for e in listed:
+        used = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(e.last_used))
+        print(f"  {e.key[:16]}  {e.size / 1024 ** 2:9.2f} MiB  last used {used}")
+    return 0
+
+
 def _cmd_profile(args) -> int:
     # thread limits go into the environment before numpy, BLAS or taichi load
     from .bench.environment import limit_threads
@@ -324,6 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace a previous run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("cache", help="list or clear the preprocessing cache ($SMEM_CACHE_DIR; size limit "
+                                     "$SMEM_CACHE_MAX, least recently used entries evicted)")
+    p.add_argument("action", choices=("list", "clear"))
+    p.add_argument("--json", action="store_true", help="list: print JSON")
+    p.set_defaults(func=_cmd_cache)
 
     p = sub.add_parser("bench", help="run benchmark suites (benchmarks/suites/*.json) and write their results")
     p.add_argument("suite", nargs="+", help="suite JSON file(s)")

@@ -4,7 +4,8 @@
 
 1. **Preprocess** the geometry into a :class:`~smem_core.dynamics.Discretisation`
    (:func:`preprocess`), or load it from the cache: ``$SMEM_CACHE_DIR``
-   (default ``~/.cache/smem``), file ``preprocess/<key>.npz``, the key a hash
+   (default ``~/.cache/smem``), file ``preprocess/<key>.npz`` with its checksum
+   in ``<key>.json`` (see :mod:`smem_core.cache`), the key a hash
    of exactly what preprocessing reads - the geometry stage (and the bytes of
    its model file), the kinematics section, the quadrature stage and the
    tessellation settings, plus the smem version and a digest of its sources. A second run that changes
@@ -52,8 +53,10 @@ from .dynamics.discretisation import FORMAT_VERSION, Discretisation
 from .dynamics.system import MechanicalSystem
 from .errors import SmemError
 from .linalg import blas_threads
+from . import cache as _cache
+from .cache import cache_dir  # noqa: F401  (the cache folder, also reached from here)
 from .monitor import RunMonitor, Trip
-from .output import RunFolder, RunFolderError, atomic_write, hash_scene, json_safe
+from .output import RunFolder, RunFolderError, hash_scene, json_safe
 from .scene import Scene, load_scene
 from .stages.integrator import State, StepError
 
@@ -74,12 +77,6 @@ class DivergedError(SimulationError):
         self.step = int(step)
         self.quantity = quantity
         super().__init__(message)
-
-
-def cache_dir() -> Path:
-    """``$SMEM_CACHE_DIR``, default ``~/.cache/smem``."""
-    env = os.environ.get("SMEM_CACHE_DIR")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "smem"
 
 
 def _blas_threads_setting() -> int | None:
@@ -149,9 +146,10 @@ class Preprocessed:
 
 
 def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None = None) -> Preprocessed:
-    """The scene's :class:`Discretisation` (model units), from the cache when it holds one.
+    """The scene's :class:`Discretisation` (model units), from the cache when it holds a verified entry.
 
-    A cache file that cannot be read is recomputed (and replaced); a cache folder
+    A cache entry that is damaged (its SHA-256 differs), truncated or unreadable is reported
+    (``log``, else a warning), removed and recomputed (see :mod:`smem_core.cache`); a cache folder
     that cannot be written only costs the next run the preprocessing.
     """
     from .pipeline import build
@@ -159,24 +157,35 @@ def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None =
     sc = load_scene(scene)
     key = preprocess_key(sc)
     t0 = time.perf_counter()
-    path = cache_dir() / "preprocess" / f"{key}.npz" if cache else None
-    note = ""
-    if path is not None and path.is_file():
-        try:
-            disc = Discretisation.load(path)
+    path = _cache.entry_path(key) if cache else None
+    notes = []
+    if path is not None:
+        disc, problem = _cache.load(key)
+        if disc is not None:
             return Preprocessed(disc, True, key, path, time.perf_counter() - t0)
-        except (OSError, ValueError, KeyError) as exc:
-            note = f"cache file unreadable ({exc}); recomputed"
+        if problem:
+            notes.append(problem)
+            _warn(log, f"preprocessing: {problem}")
     km = build(sc)
     disc = Discretisation.from_kinematic_model(km)
     if path is not None:
         try:
-            atomic_write(path, disc.save, sync=False)
+            notes += _cache.store(key, disc)
         except OSError as exc:
-            note = f"cache not written ({exc})"
+            notes.append(f"cache not written ({exc})")
             if log:
                 log(f"preprocessing: could not write the cache {path}: {exc}")
-    return Preprocessed(disc, False, key, path, time.perf_counter() - t0, note)
+    return Preprocessed(disc, False, key, path, time.perf_counter() - t0, "; ".join(notes))
+
+
+def _warn(log, message: str) -> None:
+    """A warning: to ``log`` when there is one, else through :mod:`warnings`."""
+    if log is not None:
+        log(f"warning: {message}")
+    else:
+        import warnings
+
+        warnings.warn(message, stacklevel=3)
 
 
 def build_system(scene, disc: Discretisation | None = None, *, cache: bool = True,
