@@ -107,8 +107,14 @@ def _kinematics_summary(scene, model) -> dict:
 
 
 def _cmd_info(args) -> int:
+    from .scene import file_kind
+
     path = Path(args.path)
     t0 = time.perf_counter()
+    if not path.exists():
+        raise SmemError(f"{path}: file not found")
+    if not path.is_file():  # a FIFO or a device would block the read forever
+        raise SmemError(f"{path}: is {file_kind(path)}, not a scene or model file")
     is_scene = False
     if path.suffix.lower() == ".json" and path.exists():
         try:

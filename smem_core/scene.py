@@ -155,11 +155,37 @@ def _slot(path: str) -> Slot:
     raise KeyError(f"no scene slot {path!r}; slots: {', '.join(s.path for s in SLOTS)}")
 
 
+#: the largest scene file read [bytes]
+MAX_SCENE_BYTES = 64 * 2 ** 20
+
+
+def file_kind(path: Path) -> str:
+    """``"a directory"``, ``"a FIFO (named pipe)"``, ``"a device"``, ... for a path that is not a regular file
+    (found by ``stat``, which never opens it, so a FIFO or a device cannot block)."""
+    import stat
+
+    mode = path.stat().st_mode
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
 def _read(source: str | Path | dict) -> tuple[dict, str, Path]:
     if not isinstance(source, (str, Path)):
         return copy.deepcopy(source), "<dict>", Path.cwd()
     path = Path(source)
     name = str(path)
+    if path.exists() and not path.is_file():
+        raise SceneError(name, [("", f"is {file_kind(path)}, not a scene file (a JSON file)")])
+    if path.is_file() and path.stat().st_size > MAX_SCENE_BYTES:
+        raise SceneError(name, [("", f"the scene file has {path.stat().st_size} bytes; a scene file is at most "
+                                     f"{MAX_SCENE_BYTES // 2 ** 20} MiB of JSON (models go in model files)")])
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -267,6 +293,9 @@ def _stage_problems(cfg: Any, where: list, slot: Slot, registry: Registry, base_
                 resolved = (base_dir / cfg[key]).resolve()
                 if not resolved.exists():
                     problems.append((json_path(where + [key]), f"file not found: {resolved}"))
+                elif not resolved.is_file():
+                    problems.append((json_path(where + [key]), f"{resolved} is {file_kind(resolved)}, not a "
+                                                               "model file; give the path of a file"))
     return problems
 
 
