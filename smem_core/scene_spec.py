@@ -46,7 +46,8 @@ SECTIONS: dict[str, dict[str, Param]] = {
     "": {
         "name": Param("string", "a name for the scene (used in outputs)", default=""),
         "description": Param("string", "free text", default=""),
-        "steps": Param("integer", "number of time steps (or load steps) a run takes", default=100, minimum=0),
+        "steps": Param("integer", "number of time steps (or load steps) a run takes (at most 1e8: a run of more "
+                       "steps would take days even at a millisecond a step)", default=100, minimum=0, maximum=10 ** 8),
         "steps_per_frame": Param("integer", "time steps between written frames (frame 0 is the initial state)",
                                  default=1, minimum=1),
         "length_unit": Param(

@@ -54,6 +54,7 @@ VALUES = [
     ("steps a string", ("steps",), '"ten"'),
     ("steps negative", ("steps",), "-1"),
     ("steps_per_frame 0", ("steps_per_frame",), "0"),
+    ("steps 1e12", ("steps",), "1000000000000"),
     ("unknown top key", ("stepz",), "3"),
     ("unknown material", ("materials", 0, "type"), '"jelly"'),
     ("rotation angle NaN", ("boundary_conditions", 0),
