@@ -322,6 +322,8 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     run = RunFolder(out, sync=sync)
     scene_hash = hash_scene(sc.data, _geometry_files(sc))
     last = run.begin(scene_hash, resume, source=sc.source, overwrite=overwrite)
+    if run.stale_lock:
+        say(f"{run.path}: took over the lock left by PID {run.stale_lock.get('pid')}, which no longer runs")
     # from here on the run folder exists and is locked: however the run ends, it gets a summary.json and a status
     writers: list = []
     energies: list[dict] = []
