@@ -2,6 +2,8 @@
 
 Every command exits with status 0 on success and 2 on bad input (the message
 names the file, JSON path or part); ``--debug`` shows the traceback instead.
+``smem run`` exits with 3 when the run diverged (a monitor limit was broken)
+and with 130 when it was stopped by Ctrl-C or SIGTERM.
 """
 from __future__ import annotations
 
@@ -104,8 +106,14 @@ def _kinematics_summary(scene, model) -> dict:
 
 
 def _cmd_info(args) -> int:
+    from .scene import file_kind
+
     path = Path(args.path)
     t0 = time.perf_counter()
+    if not path.exists():
+        raise SmemError(f"{path}: file not found")
+    if not path.is_file():  # a FIFO or a device would block the read forever
+        raise SmemError(f"{path}: is {file_kind(path)}, not a scene or model file")
     is_scene = False
     if path.suffix.lower() == ".json" and path.exists():
         try:
@@ -232,6 +240,29 @@ def _cmd_run(args) -> int:
     timing = f", median step {1000 * st['median']:.2f} ms" if st.get("count") else ""
     print(f"{result.status}: {result.frames} frames in {result.out}{timing}")
     _print_outputs(result.out)
+    return 130 if result.status == "stopped" else 0
+
+
+def _cmd_cache(args) -> int:
+    from . import cache
+
+    if args.action == "clear":
+        n, size = cache.clear()
+        print(f"removed {n} entries ({size / 1024 ** 2:.1f} MiB) from {cache.cache_dir() / cache.SUBDIR}")
+        return 0
+    listed = cache.entries()
+    limit = cache.cache_max()
+    total = sum(e.size for e in listed)
+    if args.json:
+        print(json.dumps({"folder": str(cache.cache_dir() / cache.SUBDIR), "max_bytes": limit, "bytes": total,
+                          "entries": [{"key": e.key, "bytes": e.size, "last_used": e.last_used} for e in listed]},
+                         indent=2))
+        return 0
+    cap = "no limit" if limit is None else f"limit {limit / 1024 ** 2:.1f} MiB (SMEM_CACHE_MAX)"
+    print(f"{cache.cache_dir() / cache.SUBDIR}: {len(listed)} entries, {total / 1024 ** 2:.1f} MiB, {cap}")
+    for e in listed:
+        used = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(e.last_used))
+        print(f"  {e.key[:16]}  {e.size / 1024 ** 2:9.2f} MiB  last used {used}")
     return 0
 
 
@@ -341,6 +372,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("cache", help="list or clear the preprocessing cache ($SMEM_CACHE_DIR; size limit "
+                                     "$SMEM_CACHE_MAX, least recently used entries evicted)")
+    p.add_argument("action", choices=("list", "clear"))
+    p.add_argument("--json", action="store_true", help="list: print JSON")
+    p.set_defaults(func=_cmd_cache)
+
     p = sub.add_parser("bench", help="run benchmark suites (benchmarks/suites/*.json) and write their results")
     p.add_argument("suite", nargs="+", help="suite JSON file(s)")
     p.add_argument("--out", help="results folder of one suite; with several, their parent "
@@ -371,6 +408,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except SmemError as exc:
+        if args.debug:
+            raise
+        code = int(getattr(exc, "exit_code", 2))
+        print(f"smem: {'diverged' if code == 3 else 'error'}: {exc}", file=sys.stderr)
+        return code
+    except OSError as exc:  # the file system refused (full disk, permissions): no traceback, the path is named
         if args.debug:
             raise
         print(f"smem: error: {exc}", file=sys.stderr)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -157,11 +158,37 @@ def _slot(path: str) -> Slot:
     raise KeyError(f"no scene slot {path!r}; slots: {', '.join(s.path for s in SLOTS)}")
 
 
+#: the largest scene file read [bytes]
+MAX_SCENE_BYTES = 64 * 2 ** 20
+
+
+def file_kind(path: Path) -> str:
+    """``"a directory"``, ``"a FIFO (named pipe)"``, ``"a device"``, ... for a path that is not a regular file
+    (found by ``stat``, which never opens it, so a FIFO or a device cannot block)."""
+    import stat
+
+    mode = path.stat().st_mode
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
 def _read(source: str | Path | dict) -> tuple[dict, str, Path]:
     if not isinstance(source, (str, Path)):
         return copy.deepcopy(source), "<dict>", Path.cwd()
     path = Path(source)
     name = str(path)
+    if path.exists() and not path.is_file():
+        raise SceneError(name, [("", f"is {file_kind(path)}, not a scene file (a JSON file)")])
+    if path.is_file() and path.stat().st_size > MAX_SCENE_BYTES:
+        raise SceneError(name, [("", f"the scene file has {path.stat().st_size} bytes; a scene file is at most "
+                                     f"{MAX_SCENE_BYTES // 2 ** 20} MiB of JSON (models go in model files)")])
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -175,10 +202,36 @@ def _read(source: str | Path | dict) -> tuple[dict, str, Path]:
     return data, name, path.resolve().parent
 
 
+def non_finite(data: Any, prefix: list | None = None) -> list[tuple[str, str]]:
+    """``(json_path, message)`` of every NaN, Infinity or -Infinity anywhere in ``data``.
+
+    Python's json reads these tokens as floats, and JSON schema's range checks
+    pass NaN (every comparison with it is false), so they are looked for here,
+    in every section and stage, before any schema is applied.
+    """
+    out: list[tuple[str, str]] = []
+    stack = [(list(prefix or []), data)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, float) and not math.isfinite(value):
+            text = "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+            out.append((json_path(path), f"{text} is not allowed: every number in a scene must be finite "
+                                         "(a non-finite number is not valid here)"))
+        elif isinstance(value, dict):
+            stack += [(path + [k], v) for k, v in value.items()]
+        elif isinstance(value, (list, tuple)):
+            stack += [(path + [i], v) for i, v in enumerate(value)]
+    return sorted(out)
+
+
 def validate(data: Any, source: str, registry: Registry, base_dir: Path | None = None) -> list[tuple[str, str]]:
     """Every problem of a raw scene dict, as ``(json_path, message)``; empty when valid."""
     if not isinstance(data, dict):
         return [("$", f"a scene is a JSON object, not {type(data).__name__}")]
+    bad_numbers = non_finite(data)
+    if bad_numbers:
+        # the schema messages about the same values would only repeat them less clearly
+        return bad_numbers
     problems: list[tuple[str, str]] = []
     # sections: known keys only, plain parameters by their schema
     for section, params in SECTIONS.items():
@@ -245,6 +298,9 @@ def _stage_problems(cfg: Any, where: list, slot: Slot, registry: Registry, base_
                 resolved = (base_dir / cfg[key]).resolve()
                 if not resolved.exists():
                     problems.append((json_path(where + [key]), f"file not found: {resolved}"))
+                elif not resolved.is_file():
+                    problems.append((json_path(where + [key]), f"{resolved} is {file_kind(resolved)}, not a "
+                                                               "model file; give the path of a file"))
     return problems
 
 

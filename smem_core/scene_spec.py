@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from .monitor import MONITOR_PARAMS
 from .params import Param
 
 
@@ -48,7 +49,8 @@ SECTIONS: dict[str, dict[str, Param]] = {
     "": {
         "name": Param("string", "a name for the scene (used in outputs)", default=""),
         "description": Param("string", "free text", default=""),
-        "steps": Param("integer", "number of time steps (or load steps) a run takes", default=100, minimum=0),
+        "steps": Param("integer", "number of time steps (or load steps) a run takes (at most 1e8: a run of more "
+                       "steps would take days even at a millisecond a step)", default=100, minimum=0, maximum=10 ** 8),
         "steps_per_frame": Param("integer", "time steps between written frames (frame 0 is the initial state)",
                                  default=1, minimum=1),
         "length_unit": Param(
@@ -102,6 +104,7 @@ SECTIONS: dict[str, dict[str, Param]] = {
         ),
         "extra": Param("integer", "sample points per span and direction beyond degree + 1", default=1, minimum=0, maximum=16),
     },
+    "monitor": MONITOR_PARAMS,
     "tessellation": {
         "resolution": Param(
             "integer", "triangles' subdivisions per knot span, for ray casting and display", default=8, minimum=1, maximum=256
@@ -113,6 +116,8 @@ SECTION_DOCS = {
     "": "the scene",
     "kinematics": "the shape-matching kinematics: fit order, samples, weights and origins",
     "kinematics.samples": "surface samples used for fitting and area integrals",
+    "monitor": "limits a run is checked against; a run that breaks one stops as diverged (exit status 3), "
+               "every frame before it kept",
     "tessellation": "triangle meshes of the parts, used for ray casting and output",
     "coupling": "the error term that couples the parts' fits to their surfaces (docs/design.md section 10.2)",
 }

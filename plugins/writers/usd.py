@@ -118,7 +118,7 @@ class UsdWriter(Writer):
         stage = Usd.Stage.CreateInMemory()
         fps = frame_rate(self.scene)
         unit = length_unit(self.scene)
-        from smem_core.simulation import LENGTH_UNITS
+        from smem_core.geometry import LENGTH_UNITS
 
         axis = self.config["up_axis"]
         if axis == "auto":
