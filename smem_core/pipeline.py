@@ -307,5 +307,5 @@ def build_scene_model(sc, model: Model) -> KinematicModel:
         quadrature=sc.stage("quadrature"),
         weight_gradients=bool(kin["weight_gradients"]),
         tessellation_resolution=int(data["tessellation"]["resolution"]),
-        fit=kin.get("fit", "per_part"),
+        fit=kin["fit"],
     )

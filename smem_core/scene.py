@@ -20,6 +20,8 @@ import jsonschema
 from .errors import SceneError
 from .params import Param, fill_defaults
 from .registry import Registry
+from .formulations import apply_formulation
+from .formulations import apply_formulation
 from .scene_spec import SECTIONS, SLOTS, Slot, section_keys
 from .stages import Stage
 
@@ -306,7 +308,7 @@ def _stage_problems(cfg: Any, where: list, slot: Slot, registry: Registry, base_
 
 def fill(data: dict, registry: Registry, base_dir: Path) -> dict:
     """A copy of a valid scene with defaults filled and relative paths made absolute."""
-    out = copy.deepcopy(data)
+    out = apply_formulation(data)
     for section, params in SECTIONS.items():
         if section == "":
             out.update(fill_defaults(params, out))

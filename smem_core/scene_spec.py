@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .monitor import MONITOR_PARAMS
+from .formulations import DEFAULT, FORMULATIONS
 from .params import Param
 
 
@@ -31,9 +32,12 @@ class Slot:
 
 SLOTS: tuple[Slot, ...] = (
     Slot("geometry", "geometry", "where the model comes from: a model file or a generated solid", required=True),
-    Slot("kinematics.origins", "origins", "which parts share a translation", default={"type": "flow"}),
-    Slot("kinematics.weights", "weighting", "blending weights of the parts' polynomials", default={"type": "raycast_linear"}),
-    Slot("quadrature", "quadrature", "volume quadrature points inside the model", default={"type": "raycast"}),
+    Slot("kinematics.origins", "origins", "which parts share a translation (default: from kinematics.formulation)",
+         default=FORMULATIONS[DEFAULT]["kinematics.origins"]),
+    Slot("kinematics.weights", "weighting", "blending weights of the parts' polynomials (default: from "
+         "kinematics.formulation)", default=FORMULATIONS[DEFAULT]["kinematics.weights"]),
+    Slot("quadrature", "quadrature", "volume quadrature points inside the model (default: from "
+         "kinematics.formulation)", default=FORMULATIONS[DEFAULT]["quadrature"]),
     Slot("materials", "material", "materials, each assigned to parts", many=True),
     Slot("boundary_conditions", "boundary_condition", "pinned or prescribed control points", many=True),
     Slot("loads", "load", "external forces", many=True),
@@ -74,9 +78,11 @@ SECTIONS: dict[str, dict[str, Param]] = {
             unit="model length", schema={"type": ["number", "null"], "exclusiveMinimum": 0},
         ),
         "error": Param(
-            "string", "what the error term compares with the surface: blend (the paper: the blended map) or own "
-            "(each part's own polynomial; held parts keep the blended map with kappa_held; docs/convergence.md)",
-            default="blend", choices=("blend", "own", "kernel"),
+            "string", "what the error term compares with the surface: blend (the paper: the blended map), own "
+            "(each part's own polynomial; held parts keep the blended map with kappa_held) or kernel (own, "
+            "restricted to what surface modes the fits do not see can change, so the answer does not depend on "
+            "kappa; docs/convergence.md). Default: from kinematics.formulation",
+            default=FORMULATIONS[DEFAULT]["coupling.error"], choices=("blend", "own", "kernel"),
         ),
         "kappa_held": Param(
             "number", "with error = own: the held parts' term gamma_D = kappa_held E / l_p (l_p: the part's size)",
@@ -85,11 +91,17 @@ SECTIONS: dict[str, dict[str, Param]] = {
     },
     "kinematics": {
         "order": Param("integer", "polynomial order of each part's fit (1 linear, 2 quadratic)", default=2, choices=(1, 2)),
+        "formulation": Param(
+            "string", "the preset that fills fit, origins, weights, quadrature and coupling.error where the scene "
+            "leaves them out: convergent (converges under geometry.refine on curved multi-patch models) or paper "
+            "(the published method); docs/convergence.md", default=DEFAULT, choices=tuple(FORMULATIONS),
+        ),
         "fit": Param(
             "string", "per_part: one polynomial per part (the paper); shared: one per origin, fitted to all its "
             "parts (reproduces quadratic motions of a cell; docs/convergence.md); shared_local: shared plus "
-            "each part's own fit of what the shared polynomial leaves at its samples (lets a section warp)",
-            default="per_part", choices=("per_part", "shared", "shared_local"),
+            "each part's own fit of what the shared polynomial leaves at its samples (lets a section warp). "
+            "Default: from kinematics.formulation",
+            default=FORMULATIONS[DEFAULT]["kinematics.fit"], choices=("per_part", "shared", "shared_local"),
         ),
         "weight_gradients": Param(
             "boolean",

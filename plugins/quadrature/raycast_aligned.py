@@ -145,7 +145,8 @@ class AlignedRaycastQuadrature(QuadratureRule):
         "align_cells": Param("boolean", "also put the grid's cell edges on the part-box planes of the two "
                              "transverse axes", default=True),
         "min_segment": Param("number", "breakpoints closer than this fraction of the model's bounding-box "
-                             "diagonal are merged", default=1e-3, exclusive_minimum=0, maximum=0.5),
+                             "diagonal are merged (a curved model's many patch boxes would otherwise cut it into "
+                             "slivers)", default=0.02, exclusive_minimum=0, maximum=0.5),
         "cells_per_piece": Param("integer", "with align_cells: at least this many cells between two "
                                  "neighbouring part-box planes", default=2, minimum=1, maximum=64),
         "axis": Param("string", "ray direction; auto: the axis along which the least surface runs parallel to "
