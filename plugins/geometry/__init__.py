@@ -8,8 +8,9 @@ def file_sources() -> tuple:
     from .mesh import MeshSource
     from .rhino import Rhino3dmSource
     from .smem_json import SmemJsonSource
+    from .step import StepSource
 
-    return (IgesSource, Rhino3dmSource, SmemJsonSource, MeshSource)
+    return (IgesSource, Rhino3dmSource, SmemJsonSource, MeshSource, StepSource)
 
 
 @hookimpl
