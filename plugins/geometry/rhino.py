@@ -16,7 +16,9 @@ written file's unit system is the model's length unit.
 """
 from __future__ import annotations
 
+import json
 import os
+import warnings as _warnings
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +29,7 @@ from smem_core.stages import ModelFileSource
 
 from .model_io import PATH, atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
 from .nurbs.surface import NurbsSurface
+from .nurbs.trimmed import TrimmedNurbsSurface, warn_trims
 
 
 #: rhino3dm UnitSystem member name by smem length unit
@@ -92,16 +95,86 @@ def nurbs_from_rhino(srf, name: str = "") -> tuple[NurbsSurface, bool]:
 
 def _transposed(s: NurbsSurface) -> NurbsSurface:
     """The same surface with u and v swapped: its normal ``x_u x x_v`` points the other way."""
+    if isinstance(s, TrimmedNurbsSurface):
+        return TrimmedNurbsSurface(s.degrees[::-1], s.knots[::-1], np.transpose(s.grid, (1, 0, 2)), s.weights.T,
+                                   s.name, [L[:, ::-1] for L in s.loops])
     return NurbsSurface(
         s.degrees[::-1], s.knots[::-1], np.transpose(s.grid, (1, 0, 2)), s.weights.T, name=s.name
     )
 
 
+#: user string of a written surface object that holds its trimming loops (JSON, see :func:`write_3dm`)
+LOOPS_KEY = "smem.loops"
+#: points per span of an edge's NURBS form when its 3-D curve is sampled for a trimming loop
+EDGE_POINTS_PER_SPAN = 24
+
+
+def _edge_points(brep, index: int, cache: dict) -> np.ndarray:
+    """(k, 3) points along Brep edge ``index`` at parameters chosen once per edge (shared by its faces)."""
+    key = (id(brep), index)
+    if key in cache:
+        return cache[key]
+    edge = brep.Edges[index]
+    dom = edge.Domain
+    if edge.IsLinear():
+        t = np.array([dom.T0, dom.T1])
+    else:
+        nc = edge.ToNurbsCurve()
+        spans = max(int(nc.SpanCount) if nc is not None else 1, 1)
+        t = np.linspace(dom.T0, dom.T1, max(17, EDGE_POINTS_PER_SPAN * spans + 1))
+    pts = np.array([[q.X, q.Y, q.Z] for q in (edge.PointAt(float(x)) for x in t)])
+    cache[key] = pts
+    return pts
+
+
+def _face_loops(brep, face, surface: NurbsSurface, cache: dict) -> list[np.ndarray]:
+    """The trimming loops of a Brep face in ``surface``'s parameters, outer loop first.
+
+    rhino3dm does not expose a trim's 2-D curve (``BrepTrim`` has only its edge, vertices and
+    direction), so each trim's 3-D edge is sampled and projected onto the surface (closest
+    points); trims without an edge (singular trims at a pole) are the straight segment between
+    their neighbours. In a closed direction the loop is unwrapped by continuity (so a seam
+    edge crossed twice lands at both ends of the domain) and shifted into the domain.
+    """
+    loops_in = list(face.Loops)
+    loops_in.sort(key=lambda L: 0 if str(L.LoopType).endswith("Outer") else 1)
+    closed = surface.closed()
+    dom = np.array(surface.domain)
+    period = dom[:, 1] - dom[:, 0]
+    out = []
+    for L in loops_in:
+        if not (str(L.LoopType).endswith("Outer") or str(L.LoopType).endswith("Inner")):
+            continue  # slits and curves on the surface bound no region
+        pts = []
+        for trim in L.Trims:
+            if trim.EdgeIndex < 0:
+                continue
+            xyz = _edge_points(brep, trim.EdgeIndex, cache)
+            rev = trim.IsReversed() if callable(trim.IsReversed) else trim.IsReversed
+            xyz = xyz[::-1] if rev else xyz
+            pts.append(xyz if not pts else xyz[1:])
+        if not pts:
+            continue
+        xyz = np.concatenate(pts)
+        _, uv = surface.closest_points(xyz)
+        for a in range(2):
+            if closed[a]:
+                uv[:, a] = np.unwrap(uv[:, a], period=period[a])
+                shifts = np.arange(-2, 3) * period[a]
+                outside = [np.sum(np.maximum(dom[a, 0] - (uv[:, a] + k), 0) + np.maximum(uv[:, a] + k - dom[a, 1], 0))
+                           for k in shifts]
+                uv[:, a] += shifts[int(np.argmin(outside))]
+        uv[-1] = uv[0]  # the loop ends where it starts (its first and last point are one vertex)
+        out.append(uv)
+    return out
+
+
 def read_3dm(path: str | os.PathLike) -> Model:
     """Read the NURBS surfaces, other surfaces (converted to NURBS) and Brep / extrusion faces of a .3dm.
 
-    A trimmed Brep face contributes its untrimmed underlying surface (counted
-    in one warning); a face whose orientation is reversed in its Brep is
+    A trimmed Brep face becomes a :class:`TrimmedNurbsSurface` (loops from its edges projected
+    onto the surface, :func:`_face_loops`); a surface object carrying the user string
+    :data:`LOOPS_KEY` (written by :func:`write_3dm`) gets those loops back; a face whose orientation is reversed in its Brep is
     turned (u and v swapped) so that its normal is the face's normal. Meshes
     and SubD objects are not read (counted in warnings).
     """
@@ -117,10 +190,11 @@ def read_3dm(path: str | os.PathLike) -> Model:
         raise GeometryError("not a readable Rhino .3dm file (rhino3dm could not open it)", source=src)
 
     parts: list[NurbsSurface] = []
-    trimmed = reversed_faces = clamped = 0
+    reversed_faces = clamped = 0
     skipped: dict[str, int] = {}
+    edge_cache: dict = {}
 
-    def add(srf, name: str, flip: bool = False) -> None:
+    def add(srf, name: str, flip: bool = False, brep=None, face=None, loops=None) -> None:
         nonlocal clamped
         index = len(parts)
         ns = srf.ToNurbsSurface() if not isinstance(srf, rhino3dm.NurbsSurface) else srf
@@ -131,6 +205,13 @@ def read_3dm(path: str | os.PathLike) -> Model:
         except GeometryError as e:
             raise part_error(e, src, index) from None
         clamped += was_clamped
+        if brep is not None:
+            loops = _face_loops(brep, face, s, edge_cache)
+        if loops is not None:
+            try:
+                s = TrimmedNurbsSurface.from_surface(s, loops)
+            except GeometryError as e:
+                raise part_error(e, src, index) from None
         parts.append(_transposed(s) if flip else s)
 
     for obj in f.Objects:
@@ -141,13 +222,21 @@ def read_3dm(path: str | os.PathLike) -> Model:
             faces = g.Faces
             for k in range(len(faces)):
                 face = faces[k]
-                if not face.DuplicateFace(False).IsSurface:
-                    trimmed += 1
+                trimmed = not face.DuplicateFace(False).IsSurface
                 flip = bool(face.OrientationIsReversed)
                 reversed_faces += flip
-                add(face.UnderlyingSurface(), f"{name}.{k}" if name else f"brep face {k}", flip)
+                add(face.UnderlyingSurface(), f"{name}.{k}" if name else f"brep face {k}", flip,
+                    brep=g if trimmed else None, face=face)
         elif isinstance(g, rhino3dm.Surface):
-            add(g, name)
+            stored = obj.Attributes.GetUserString(LOOPS_KEY)
+            loops = None
+            if stored:
+                try:
+                    loops = [np.array(L, dtype=float) for L in json.loads(stored)]
+                except (ValueError, TypeError):
+                    raise GeometryError(f"surface {name!r}: user string {LOOPS_KEY!r} is not a JSON list of loops",
+                                        source=src, part=len(parts)) from None
+            add(g, name, loops=loops)
         elif isinstance(g, (rhino3dm.Mesh, rhino3dm.SubD, rhino3dm.InstanceReference)):
             kind = type(g).__name__
             skipped[kind] = skipped.get(kind, 0) + 1
@@ -158,8 +247,7 @@ def read_3dm(path: str | os.PathLike) -> Model:
             source=src,
         )
     warnings = []
-    if trimmed:
-        warnings.append(f"{trimmed} trimmed Brep faces: their untrimmed underlying surfaces are used")
+    warn_trims(parts, warnings)
     if clamped:
         warnings.append(
             f"{clamped} periodic (unclamped) surfaces were clamped by knot insertion (same shape and domain)"
@@ -206,6 +294,7 @@ def write_3dm(model: Model, path: str | os.PathLike, version: int = 0) -> None:
 
     target = str(path)
     check_model(model, target)
+    n_trimmed = 0
     f = rhino3dm.File3dm()
     try:
         f.Settings.ModelUnitSystem = unit_to_rhino(model.length_unit)
@@ -223,7 +312,15 @@ def write_3dm(model: Model, path: str | os.PathLike, version: int = 0) -> None:
             raise GeometryError("rhino3dm reports the surface invalid", source=target, part=i)
         attr = rhino3dm.ObjectAttributes()
         attr.Name = part.name
+        if isinstance(part, TrimmedNurbsSurface):
+            attr.SetUserString(LOOPS_KEY, json.dumps([np.asarray(L, dtype=float).tolist() for L in part.loops]))
+            n_trimmed += 1
         f.Objects.AddSurface(ns, attr)
+    if n_trimmed:
+        _warnings.warn(
+            f"{target}: {n_trimmed} trimmed parts are written as their untrimmed NURBS surfaces with the trimming "
+            f"loops in the object's user string {LOOPS_KEY!r} (read back by smem); rhino3dm cannot build trimmed "
+            "Brep faces (its Brep has no way to add trims or loops, and BrepTrim no 2-D curve)", stacklevel=2)
 
     def write(tmp: str) -> None:
         if not f.Write(tmp, int(version)):

@@ -5,7 +5,8 @@ A model file is one JSON object::
     {"format": "smem-model", "version": 1, "parts": [part, ...]}
 
 with NURBS parts ``{"family": "nurbs", "name", "degrees": [p, q], "knots":
-[[...], [...]], "control_points": nu x nv x 3, "weights": nu x nv (optional)}``
+[[...], [...]], "control_points": nu x nv x 3, "weights": nu x nv (optional),
+"loops": [[[u, v], ...], ...] (optional trimming loops, outer first)}``
 and triangle-mesh parts ``{"family": "mesh", "name", "vertices": nv x 3,
 "triangles": nt x 3}``, and an optional ``"length_unit"`` (``"mm"``, ``"m"``, ...).
 Numbers are written with ``repr`` precision, so a written model reads back
@@ -26,13 +27,14 @@ from smem_core.stages import ModelFileSource
 from .mesh import TriangleMeshPart
 from .model_io import PATH, atomic_write, check_model, part_error, require_file
 from .nurbs.surface import NurbsSurface
+from .nurbs.trimmed import TrimmedNurbsSurface, warn_trims
 
 FORMAT = "smem-model"
 VERSION = 1
 
 #: per family: (required keys, optional keys)
 _KEYS = {
-    "nurbs": (("family", "degrees", "knots", "control_points"), ("name", "weights")),
+    "nurbs": (("family", "degrees", "knots", "control_points"), ("name", "weights", "loops")),
     "mesh": (("family", "vertices", "triangles"), ("name",)),
 }
 
@@ -78,6 +80,17 @@ def _nurbs_from_dict(d: dict) -> NurbsSurface:
         w = _numbers(d["weights"], "weights", "nu x nv", 2)
         if w.shape != cp.shape[:2]:
             raise _Bad("weights", f"must be nu x nv = {cp.shape[0]} x {cp.shape[1]}, got shape {list(w.shape)}")
+    if "loops" in d:
+        loops = d["loops"]
+        if not (isinstance(loops, list) and loops):
+            raise _Bad("loops", "must be a non-empty list of loops (outer first), each a list of [u, v] points")
+        arrs = []
+        for k, L in enumerate(loops):
+            a = _numbers(L, "loops", "n x 2", 2)
+            if a.shape[1] != 2:
+                raise _Bad("loops", f"loop {k} must be n x 2 ([u, v] points), got shape {list(a.shape)}")
+            arrs.append(a)
+        return TrimmedNurbsSurface(tuple(deg), (ku, kv), cp, w, name=d.get("name", ""), loops=arrs)
     return NurbsSurface(tuple(deg), (ku, kv), cp, w, name=d.get("name", ""))
 
 
@@ -125,6 +138,8 @@ def part_to_dict(part: Part) -> dict:
         w = np.asarray(part.weights, dtype=float)
         if not np.all(w == 1.0):
             out["weights"] = w.tolist()
+        if isinstance(part, TrimmedNurbsSurface):
+            out["loops"] = [np.asarray(L, dtype=float).tolist() for L in part.loops]
         return out
     if isinstance(part, TriangleMeshPart):
         return {
@@ -171,7 +186,9 @@ def model_from_dict(data, source: str) -> Model:
             raise GeometryError(f"{where}{e}", source=source, part=i) from None
         except GeometryError as e:
             raise part_error(e, source, i) from None
-    return Model(parts=parts, source=source, length_unit=unit)
+    warnings: list[str] = []
+    warn_trims(parts, warnings)
+    return Model(parts=parts, source=source, length_unit=unit, warnings=warnings)
 
 
 def read_json(path: str | os.PathLike) -> Model:
