@@ -99,7 +99,7 @@ def check_loops(loops, domain, label: str) -> tuple[list[np.ndarray], list[str]]
         L = np.clip(L, lo, hi)
         ring = shapely.LinearRing(L)
         if not ring.is_simple:
-            raise GeometryError(f"trimming {what} crosses itself ({shapely.validation.explain_validity(shapely.Polygon(L))})",
+            raise GeometryError(f"trimming {what} crosses itself ({shapely.is_valid_reason(shapely.Polygon(L))})",
                                 part=label)
         area = _signed_area(L)
         if abs(area) <= 1e-14 * width.prod():
@@ -109,7 +109,7 @@ def check_loops(loops, domain, label: str) -> tuple[list[np.ndarray], list[str]]
         out.append(L)
     poly = shapely.Polygon(out[0], out[1:])
     if not poly.is_valid:
-        reason = shapely.validation.explain_validity(poly)
+        reason = shapely.is_valid_reason(poly)
         outer = shapely.Polygon(out[0])
         bad = [k for k in range(1, len(out)) if not outer.contains(shapely.Polygon(out[k]))]
         which = f"hole loop {bad[0]} is not inside the outer loop" if bad else "the loops cross or touch each other"
