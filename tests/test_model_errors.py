@@ -13,7 +13,7 @@ from smem_plugins.geometry.model_io import atomic_write, check_model, read_model
 from smem_plugins.geometry.nurbs.surface import NurbsSurface
 
 FILE_SOURCES = file_sources()
-READ_SUFFIXES = (".igs", ".iges", ".3dm", ".json", ".obj", ".stl", ".ply", ".vtu")
+READ_SUFFIXES = (".igs", ".iges", ".3dm", ".json", ".obj", ".stl", ".ply", ".vtu", ".step", ".stp", ".brep")
 
 TET_V = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 TET_T = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
@@ -75,18 +75,19 @@ def test_mesh_suffix_dispatch(tmp_path):
 
 
 def test_unknown_suffixes(tmp_path):
-    path = tmp_path / "model.step"
-    path.write_text("ISO-10303-21;")
+    path = tmp_path / "model.sat"
+    path.write_text("700 0 1 0")
     with pytest.raises(GeometryError) as e:
         read_model(path)
-    assert_names(e, "model.step", None, ".step", *READ_SUFFIXES)
+    assert_names(e, "model.sat", None, ".sat", *READ_SUFFIXES)
     with pytest.raises(GeometryError) as e:
         write_model(Model([saddle()]), tmp_path / "out.stl")
     assert_names(e, "out.stl", None, ".3dm", ".json", ".igs")
     assert not (tmp_path / "out.stl").exists()
 
 
-@pytest.mark.parametrize("name", ["a.igs", "b.iges", "c.3dm", "d.json", "e.obj", "f.stl", "g.ply", "h.vtu"])
+@pytest.mark.parametrize("name", ["a.igs", "b.iges", "c.3dm", "d.json", "e.obj", "f.stl", "g.ply", "h.vtu", "i.step",
+                                  "j.stp", "k.brep"])
 def test_missing_file_for_every_reader(tmp_path, name):
     with pytest.raises(GeometryError) as e:
         read_model(tmp_path / name)
@@ -213,7 +214,7 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
 
 
 def test_file_sources(tmp_path):
-    assert {c.type for c in FILE_SOURCES} == {"iges", "rhino3dm", "smem_json", "mesh"}
+    assert {c.type for c in FILE_SOURCES} == {"iges", "rhino3dm", "smem_json", "mesh", "step"}
     suffixes = [s for c in FILE_SOURCES for s in c.suffixes]
     assert sorted(suffixes) == sorted(READ_SUFFIXES)
     model = Model([saddle("x")])
@@ -222,7 +223,7 @@ def test_file_sources(tmp_path):
         assert set(cls.params) == {"path", "scale", "transform", "refine"}
         assert cls.params["path"].kind == "path" and cls.params["path"].required
         assert cls.doc()
-        if cls.type == "mesh":
+        if cls.type in ("mesh", "step"):  # read only
             continue
         path = tmp_path / f"scene_model{cls.suffixes[0]}"
         write_model(model, path)

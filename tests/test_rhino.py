@@ -136,7 +136,7 @@ def test_reversed_face_is_turned_to_the_face_normal(tmp_path):
     assert sum(divergence_volume(p) for p in parts[1:]) == pytest.approx(6.0, rel=1e-12)  # 1 x 2 x 3 box
 
 
-def test_trimmed_face_uses_underlying_surface_and_warns(tmp_path):
+def test_trimmed_face_keeps_its_trims(tmp_path):
     circle = rhino3dm.Circle(rhino3dm.Point3d(0, 0, 0), 1.0).ToNurbsCurve()
     b = rhino3dm.Brep.CreateTrimmedPlane(rhino3dm.Plane.WorldXY(), circle)
     f = rhino3dm.File3dm()
@@ -146,10 +146,13 @@ def test_trimmed_face_uses_underlying_surface_and_warns(tmp_path):
     path = tmp_path / "trimmed.3dm"
     f.Write(str(path), 0)
     m = read_3dm(path)
-    assert m.warnings == ["1 trimmed Brep faces: their untrimmed underlying surfaces are used"]
+    assert m.warnings == []
     assert m.parts[0].name == "disk.0"
-    # the untrimmed plane is larger than the unit disk it carries (area pi)
-    assert m.parts[0].area() >= np.pi
+    # the part is the unit disk (area pi, to the inscribed polygon of its sampled circle), not the plane under it
+    loop = m.parts[0].loops[0]
+    n = loop.shape[0] - 1
+    assert m.parts[0].area() == pytest.approx(np.pi, rel=2 * (2 * np.pi / n) ** 2 / 6)
+    assert m.parts[0].area() < np.pi
 
 
 def test_errors(tmp_path):
