@@ -234,7 +234,11 @@ def test_trimmed_and_other_surfaces_are_counted_in_one_warning_per_kind(tmp_path
     path.write_text(compose_iges(ents))
     m = read_iges(path)
     assert len(m.parts) == 2
-    assert "2 trimmed surfaces (entity 143/144): their untrimmed underlying surfaces are used" in m.warnings
+    # the 144s trim their surfaces to the whole domain (no outer curve: the domain's boundary)
+    from smem_plugins.geometry.nurbs.trimmed import TrimmedNurbsSurface
+    assert all(isinstance(p, TrimmedNurbsSurface) and len(p.loops) == 1 for p in m.parts)
+    assert m.parts[0].sample().weights.sum() == pytest.approx(s1.sample().weights.sum(), rel=1e-12)
+    assert not any("143/144" in w for w in m.warnings)
     assert sum("entity 120" in w for w in m.warnings) == 1
     assert any(w.startswith("2 surfaces of revolution (entity 120)") for w in m.warnings)
     assert any(w.startswith("1 planes (entity 108)") for w in m.warnings)

@@ -304,3 +304,25 @@ def test_warnings_are_not_raised_for_valid_trims():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert plate(16).trim_warnings == []
+
+
+@needs_ocp
+@pytest.mark.parametrize("build", [_plate_with_hole, _cut_cylinder, _filleted_box])
+def test_iges_trimmed_surfaces_from_opencascade(tmp_path, build):
+    """OpenCASCADE's IGES writer (faces mode) writes each face as a 144 over a 128 with 142 loops whose
+    parameter-space curves are 102 composites of 126 B-splines."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_NurbsConvert
+    from OCP.IGESControl import IGESControl_Writer
+
+    shape, exact = build()
+    w = IGESControl_Writer("MM", 0)
+    w.AddShape(BRepBuilderAPI_NurbsConvert(shape, True).Shape())
+    w.ComputeModel()
+    w.Write(str(tmp_path / "solid.igs"))
+    m = read_model(tmp_path / "solid.igs")
+    assert m.length_unit == "mm"
+    assert all(isinstance(p, TrimmedNurbsSurface) for p in m.parts)
+    assert not any("untrimmed" in x for x in m.warnings)
+    q = AlignedRaycastQuadrature.from_config({}).build(m)
+    assert q.report["unmatched_rays"] == 0
+    assert q.volumes.sum() == pytest.approx(exact, rel=1e-3)

@@ -8,7 +8,8 @@ marks a polynomial surface (weights to be ignored); the knot vectors have
 index running fastest: ``W(0,0), W(1,0), ..., W(K1,0), W(0,1), ...``. So
 IGES's first direction is the part's ``u`` (grid axis 0).
 
-Entities that do not become parts are counted, one warning per kind, in
+Trimmed surfaces (144) and bounded surfaces (143) over an entity 128 become
+trimmed parts (loops from their 142 / 141 curves). Entities that do not become parts are counted, one warning per kind, in
 ``Model.warnings``. The length unit comes from the Global section
 (parameter 14, the units flag, or parameter 15, the unit name, where the
 flag is 3). Writing (:func:`write_iges`) produces an IGES 5.3 file with one
@@ -31,6 +32,7 @@ from smem_core.stages import ModelFileSource
 
 from .model_io import PATH, atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
 from .nurbs.surface import NurbsSurface
+from .nurbs.trimmed import TrimmedNurbsSurface, unwrap_loop, warn_trims
 
 #: surface entity types that are not read, with a plural label for the warning
 OTHER_SURFACES = {
@@ -260,12 +262,163 @@ def _pointer(ent, i: int) -> int:
         return 0
 
 
+# ----------------------------------------------------------------- trims (entities 141, 142, 143, 144)
+# pyiges parses the curves 100, 110 and 126 but leaves 102, 141, 142, 143 and 144 as raw parameter
+# lists, so their pointers are followed here (IGES 5.3, sections 4.5, 4.7, 4.13, 4.32-4.35).
+
+#: points per knot span (entity 126) or per full turn / 64 (entity 100) when a trimming curve is sampled
+_CURVE_POINTS = 16
+
+
+def _params(ent) -> list[str]:
+    return list(ent.parameters[0]) if ent.parameters else []
+
+
+def _ptr(ent, i: int) -> int:
+    p = _params(ent)
+    try:
+        return abs(int(float(p[i])))
+    except (IndexError, ValueError):
+        return 0
+
+
+def _curve_points(de: int, by_seq: dict, what: str) -> np.ndarray:
+    """(k, 3) points along curve entity ``de`` (100 arc, 110 line, 126 B-spline, 102 composite), in order."""
+    from pyiges.geometry import CircularArc, Line, RationalBSplineCurve
+    from scipy.interpolate import BSpline
+
+    ent = by_seq.get(de)
+    t = ent.d.get("entity_type_number") if ent is not None else None
+    if isinstance(ent, Line):
+        pts = ent.coordinates
+    elif isinstance(ent, CircularArc):
+        a0 = np.arctan2(ent.y1 - ent.y, ent.x1 - ent.x)
+        a1 = np.arctan2(ent.y2 - ent.y, ent.x2 - ent.x)
+        sweep = (a1 - a0) % (2 * np.pi)
+        if sweep <= 1e-12:
+            sweep = 2 * np.pi  # start = end: a full circle
+        r = np.hypot(ent.x1 - ent.x, ent.y1 - ent.y)
+        th = a0 + np.linspace(0.0, sweep, max(3, int(np.ceil(64 * sweep / (2 * np.pi))) + 1))
+        pts = np.stack([ent.x + r * np.cos(th), ent.y + r * np.sin(th), np.full(th.size, ent.z)], 1)
+        M = _affine(ent.d.get("transform"), by_seq, what)
+        if M is not None:
+            pts = pts @ M[:3, :3].T + M[:3, 3]
+    elif isinstance(ent, RationalBSplineCurve):
+        T = np.asarray(ent.T, float)
+        P = np.asarray(ent.control_points, float)
+        w = np.ones(len(P)) if ent.prop3 else np.asarray(ent.W, float)
+        c = BSpline(T, np.concatenate([P * w[:, None], w[:, None]], 1), ent.M, extrapolate=False)
+        knots = np.unique(T[(T >= ent.V0) & (T <= ent.V1)])
+        knots = np.unique(np.concatenate([[ent.V0], knots, [ent.V1]]))
+        s = np.concatenate([np.linspace(a, b, _CURVE_POINTS + 1)[:-1] for a, b in zip(knots[:-1], knots[1:])]
+                           + [[ent.V1]])
+        h = c(s)
+        pts = h[:, :3] / h[:, 3:]
+    elif t == 102:
+        n = _ptr(ent, 1)
+        parts = [_curve_points(_ptr(ent, 2 + k), by_seq, what) for k in range(n)]
+        pts = np.concatenate([q if k == 0 else q[1:] for k, q in enumerate(parts)]) if parts else np.zeros((0, 3))
+    else:
+        raise GeometryError(f"{what}: trimming curve DE {de} is of type {t}; the trims read curves of type 100 "
+                            "(arc), 102 (composite), 110 (line) and 126 (B-spline)")
+    if not np.all(np.isfinite(pts)):
+        raise GeometryError(f"{what}: trimming curve DE {de} has points that are not finite")
+    return pts
+
+
+def _loop_of_142(de: int, by_seq: dict, surface: NurbsSurface, transform, what: str) -> np.ndarray:
+    """(n + 1, 2) loop in parameter space of a curve on a surface (entity 142): its parameter-space curve
+    where it has one and the model-space one is not preferred, else the model-space curve projected."""
+    ent = by_seq.get(de)
+    if ent is None or ent.d.get("entity_type_number") != 142:
+        raise GeometryError(f"{what}: trimming pointer {de} is not a curve on a surface (entity 142)")
+    bptr, cptr, pref = _ptr(ent, 3), _ptr(ent, 4), _ptr(ent, 5)
+    if bptr and not (pref == 2 and cptr):
+        uv = _curve_points(bptr, by_seq, what)[:, :2]
+    elif cptr:
+        xyz = _curve_points(cptr, by_seq, what)
+        if transform is not None:
+            xyz = xyz @ transform[:3, :3].T + transform[:3, 3]
+        uv = unwrap_loop(surface, surface.closest_points(xyz)[1])
+    else:
+        raise GeometryError(f"{what}: curve on a surface DE {de} has neither a parameter-space nor a model-space curve")
+    return uv
+
+
+def _loop_of_141(de: int, by_seq: dict, surface: NurbsSurface, transform, what: str) -> np.ndarray:
+    """(n + 1, 2) loop in parameter space of a boundary entity (141): its curves in order, each reversed
+    where its sense is 2, from the parameter-space curves where given, else projected."""
+    ent = by_seq.get(de)
+    if ent is None or ent.d.get("entity_type_number") != 141:
+        raise GeometryError(f"{what}: boundary pointer {de} is not a boundary entity (141)")
+    n = _ptr(ent, 4)
+    i, pts, projected = 5, [], False
+    for _ in range(n):
+        crv, sense, k = _ptr(ent, i), _ptr(ent, i + 1), _ptr(ent, i + 2)
+        pcurves = [_ptr(ent, i + 3 + j) for j in range(k)]
+        i += 3 + k
+        if pcurves and _ptr(ent, 1) != 2:  # TYPE 2 would mean: model-space curves preferred
+            segs = [_curve_points(pc, by_seq, what)[:, :2] for pc in pcurves]
+            q = np.concatenate([c if j == 0 else c[1:] for j, c in enumerate(segs)])
+        else:
+            xyz = _curve_points(crv, by_seq, what)
+            if transform is not None:
+                xyz = xyz @ transform[:3, :3].T + transform[:3, 3]
+            q = surface.closest_points(xyz)[1]
+            projected = True
+        q = q[::-1] if sense == 2 else q
+        pts.append(q if not pts else q[1:])
+    if not pts:
+        raise GeometryError(f"{what}: boundary entity DE {de} has no curves")
+    uv = np.concatenate(pts)
+    return unwrap_loop(surface, uv) if projected else uv
+
+
+def _trims(entities, by_seq: dict) -> dict[int, tuple[str, list[int], int]]:
+    """Surface DE -> (kind '144' or '143', loop pointers (outer first, 0 = the domain boundary), trim DE)."""
+    out: dict = {}
+    for e in entities:
+        t = e.d.get("entity_type_number")
+        if t == 144:
+            surf, n1, n2, pto = _ptr(e, 1), _ptr(e, 2), _ptr(e, 3), _ptr(e, 4)
+            loops = [pto if n1 else 0] + [_ptr(e, 5 + k) for k in range(n2)]
+            out.setdefault(surf, ("144", loops, e.sequence_number))
+        elif t == 143:
+            surf, n = _ptr(e, 2), _ptr(e, 3)
+            out.setdefault(surf, ("143", [_ptr(e, 4 + k) for k in range(n)], e.sequence_number))
+    return out
+
+
+def _trimmed(surface: NurbsSurface, trim, by_seq: dict, transform, src: str, index: int) -> NurbsSurface:
+    kind, ptrs, de = trim
+    what = f"trimmed surface (entity {kind}, DE {de}) of part {index}"
+    (u0, u1), (v0, v1) = surface.domain
+    loops = []
+    for k, ptr in enumerate(ptrs):
+        if ptr == 0:
+            loops.append(np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1], [u0, v0]]))
+            continue
+        try:
+            uv = (_loop_of_144 if kind == "144" else _loop_of_141)(ptr, by_seq, surface, transform, what)
+        except GeometryError as e:
+            raise GeometryError(str(e), source=src, part=index) from None
+        loops.append(uv)
+    try:
+        return TrimmedNurbsSurface.from_surface(surface, loops)
+    except GeometryError as e:
+        raise part_error(GeometryError(f"entity {kind} (DE {de}): {_strip_part(e)}"), src, index) from None
+
+
+_loop_of_144 = _loop_of_142
+
+
 def read_iges(path: str | os.PathLike) -> Model:
     """Read the rational B-spline surfaces (entity 128) of an IGES file, one part each, in file order.
 
-    Trimmed surfaces (143/144) and B-rep faces (510) contribute their untrimmed
-    underlying surfaces; other surface entities are not read. Both are
-    reported in ``Model.warnings``, one line per kind.
+    A surface trimmed by a 144 or 143 becomes a :class:`TrimmedNurbsSurface` (loops from the
+    142 / 141 curves, see :func:`_trimmed`); B-rep faces (510) contribute their untrimmed
+    underlying surfaces; other surface entities are not read. Both are reported in
+    ``Model.warnings``, one line per kind.
     """
     from pyiges.geometry import Face, RationalBSplineSurface
 
@@ -319,6 +472,7 @@ def read_iges(path: str | os.PathLike) -> Model:
             "surfaces as NURBS / B-spline surfaces",
             source=src,
         )
+    trims = _trims(entities, by_seq)
     parts, n_clamped = [], 0
     for i, e in enumerate(surfaces):
         what = f"entity 128 (DE {e.sequence_number})"
@@ -329,6 +483,8 @@ def read_iges(path: str | os.PathLike) -> Model:
             raise part_error(err, src, i) from None
         M = own if parent is None else (parent if own is None else parent @ own)
         surface, was_clamped = surface_from_entity(e, src, i, M)
+        if e.sequence_number in trims:
+            surface = _trimmed(surface, trims[e.sequence_number], by_seq, M, src, i)
         parts.append(surface)
         n_clamped += was_clamped
 
@@ -336,9 +492,11 @@ def read_iges(path: str | os.PathLike) -> Model:
         warnings.append(
             f"{n_clamped} surfaces with unclamped knots were clamped by knot insertion (same shape and domain)"
         )
-    n_trim = counts.get(143, 0) + counts.get(144, 0)
-    if n_trim:
-        warnings.append(f"{n_trim} trimmed surfaces (entity 143/144): their untrimmed underlying surfaces are used")
+    warn_trims(parts, warnings)
+    n_lost = sum(1 for surf in trims if not isinstance(by_seq.get(surf), RationalBSplineSurface))
+    if n_lost:
+        warnings.append(f"{n_lost} trimmed surfaces (entity 143/144) trim a surface that is not a rational B-spline "
+                        "surface (entity 128) and are not read")
     if counts.get(510):
         warnings.append(f"{counts[510]} B-rep faces (entity 510): their untrimmed underlying surfaces are used")
     for t, label in OTHER_SURFACES.items():
@@ -435,6 +593,13 @@ def iges_text(model: Model, units: str | None = None, source: str = "") -> str:
                 part=i,
             )
         surfaces.append(part)
+    n_trimmed = sum(isinstance(p, TrimmedNurbsSurface) for p in surfaces)
+    if n_trimmed:
+        import warnings as _warnings
+
+        _warnings.warn(f"{source or 'IGES output'}: {n_trimmed} trimmed parts are written as their untrimmed surfaces "
+                       "(entity 128; this writer writes no trimmed surface entity 144): write .json or .3dm to keep "
+                       "the trims", stacklevel=3)
     start = [f"smem model: {len(surfaces)} rational B-spline surfaces (entity 128)"]
     stamp = time.strftime("%Y%m%d.%H%M%S")
     max_coord = max(float(np.abs(s.grid).max()) for s in surfaces) if surfaces else 0.0

@@ -29,7 +29,7 @@ from smem_core.stages import ModelFileSource
 
 from .model_io import PATH, atomic_write, check_model, clamp_knots, is_clamped, part_error, require_file
 from .nurbs.surface import NurbsSurface
-from .nurbs.trimmed import TrimmedNurbsSurface, warn_trims
+from .nurbs.trimmed import TrimmedNurbsSurface, unwrap_loop, warn_trims
 
 
 #: rhino3dm UnitSystem member name by smem length unit
@@ -138,9 +138,6 @@ def _face_loops(brep, face, surface: NurbsSurface, cache: dict) -> list[np.ndarr
     """
     loops_in = list(face.Loops)
     loops_in.sort(key=lambda L: 0 if str(L.LoopType).endswith("Outer") else 1)
-    closed = surface.closed()
-    dom = np.array(surface.domain)
-    period = dom[:, 1] - dom[:, 0]
     out = []
     for L in loops_in:
         if not (str(L.LoopType).endswith("Outer") or str(L.LoopType).endswith("Inner")):
@@ -156,14 +153,7 @@ def _face_loops(brep, face, surface: NurbsSurface, cache: dict) -> list[np.ndarr
         if not pts:
             continue
         xyz = np.concatenate(pts)
-        _, uv = surface.closest_points(xyz)
-        for a in range(2):
-            if closed[a]:
-                uv[:, a] = np.unwrap(uv[:, a], period=period[a])
-                shifts = np.arange(-2, 3) * period[a]
-                outside = [np.sum(np.maximum(dom[a, 0] - (uv[:, a] + k), 0) + np.maximum(uv[:, a] + k - dom[a, 1], 0))
-                           for k in shifts]
-                uv[:, a] += shifts[int(np.argmin(outside))]
+        uv = unwrap_loop(surface, surface.closest_points(xyz)[1])
         uv[-1] = uv[0]  # the loop ends where it starts (its first and last point are one vertex)
         out.append(uv)
     return out

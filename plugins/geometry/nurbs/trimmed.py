@@ -394,6 +394,26 @@ class TrimmedNurbsSurface(NurbsSurface):
         return shapely.distance(self._polygon().boundary, shapely.points(p)) <= tol * w
 
 
+def unwrap_loop(surface: NurbsSurface, uv: np.ndarray) -> np.ndarray:
+    """(n, 2) parameters of a loop projected onto ``surface``, made continuous in its closed directions.
+
+    A point on a seam projects to either end of the domain; unwrapping by continuity (steps under
+    half the period) puts a seam crossed twice at both ends, and the whole loop is then shifted by
+    the whole number of periods that leaves the least of it outside the domain.
+    """
+    uv = np.array(uv, dtype=float)
+    dom = np.array(surface.domain)
+    period = dom[:, 1] - dom[:, 0]
+    for a, closed in enumerate(surface.closed()):
+        if closed:
+            uv[:, a] = np.unwrap(uv[:, a], period=period[a])
+            shifts = np.arange(-2, 3) * period[a]
+            outside = [np.sum(np.maximum(dom[a, 0] - (uv[:, a] + k), 0) + np.maximum(uv[:, a] + k - dom[a, 1], 0))
+                       for k in shifts]
+            uv[:, a] += shifts[int(np.argmin(outside))]
+    return uv
+
+
 def warn_trims(parts, warnings_out: list[str] | None = None) -> None:
     """Append every trimmed part's ``trim_warnings`` to ``warnings_out`` (or emit them as warnings)."""
     for p in parts:
