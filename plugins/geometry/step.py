@@ -24,7 +24,8 @@ from smem_core.geometry import Model
 from smem_core.stages import ModelFileSource
 
 from .model_io import PATH, check_model, clamp_knots, is_clamped, part_error, require_file
-from .nurbs.trimmed import TrimmedNurbsSurface, warn_trims
+from .nurbs.surface import NurbsSurface
+from .nurbs.trimmed import TrimmedNurbsSurface, unwrap_loop, warn_trims
 
 #: angle between the tangents at successive points of a sampled edge [rad]
 ANGULAR_DEFLECTION = 0.04
@@ -127,7 +128,7 @@ def _edge_params(edge, chord: float, cache: dict) -> np.ndarray:
     return t
 
 
-def _loop(wire, face, chord: float, cache: dict) -> np.ndarray:
+def _loop(wire, face, chord: float, cache: dict, surface) -> np.ndarray:
     """(n + 1, 2) closed polyline of one wire of ``face`` in the face's parameter space."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepTools import BRepTools_WireExplorer
@@ -141,7 +142,17 @@ def _loop(wire, face, chord: float, cache: dict) -> np.ndarray:
         t = _edge_params(edge, chord, cache)
         if edge.Orientation() == TopAbs_REVERSED:
             t = t[::-1]
-        xy = np.array([(p.X(), p.Y()) for p in (curve.Value(float(s)) for s in t)])
+        if curve is not None:
+            xy = np.array([(p.X(), p.Y()) for p in (curve.Value(float(s)) for s in t)])
+        elif BRep_Tool.Degenerated_s(edge):
+            ex.Next()
+            continue  # no curve at all: the neighbours' ends are joined by a straight segment
+        else:  # an edge without a curve on this face: its 3-D points projected onto the surface
+            from OCP.BRepAdaptor import BRepAdaptor_Curve
+
+            c3 = BRepAdaptor_Curve(edge)
+            xyz = np.array([(p.X(), p.Y(), p.Z()) for p in (c3.Value(float(s)) for s in t)])
+            xy = unwrap_loop(surface, surface.closest_points(xyz)[1])
         pts.append(xy if not pts else xy[1:])
         ex.Next()
     if not pts:
@@ -160,7 +171,11 @@ def model_from_shape(shape, src: str, unit: str | None) -> Model:
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
 
-    nurbs = BRepBuilderAPI_NurbsConvert(shape, True).Shape()
+    try:
+        nurbs = BRepBuilderAPI_NurbsConvert(shape, True).Shape()
+    except Exception as e:  # OpenCASCADE raises its own exception types (Standard_DomainError, ...)
+        raise GeometryError(f"OpenCASCADE could not convert the shape's faces to NURBS ({type(e).__name__}: {e})",
+                            source=src) from None
     box = Bnd_Box()
     BRepBndLib.Add_s(nurbs, box)
     if box.IsVoid():
@@ -175,7 +190,11 @@ def model_from_shape(shape, src: str, unit: str | None) -> Model:
         face = TopoDS.Face(ex.Current())
         ex.Next()
         name = f"face {index}"
-        degrees, knots, grid, w = _bspline_surface(face)
+        try:
+            degrees, knots, grid, w = _bspline_surface(face)
+        except Exception as e:  # OpenCASCADE's own exception types
+            raise GeometryError(f"OpenCASCADE could not convert the face to a B-spline surface ({type(e).__name__}: "
+                                f"{e})", source=src, part=index) from None
         outer = BRepTools.OuterWire_s(face)
         wires = [outer]
         wx = TopExp_Explorer(face, TopAbs_WIRE)
@@ -184,7 +203,8 @@ def model_from_shape(shape, src: str, unit: str | None) -> Model:
             if not wire.IsSame(outer):
                 wires.append(wire)
             wx.Next()
-        loops = [_loop(wire, face, chord, cache) for wire in wires]
+        untrimmed = NurbsSurface(degrees, knots, grid, w, name=name)
+        loops = [_loop(wire, face, chord, cache, untrimmed) for wire in wires]
         if face.Orientation() == TopAbs_REVERSED:  # swap u and v: x_u x x_v then points out of the solid
             degrees, knots = degrees[::-1], knots[::-1]
             grid, w = grid.transpose(1, 0, 2), w.T

@@ -35,7 +35,7 @@ from .rules import gauss_legendre
 from .surface import NurbsSurface
 
 #: relative (to the domain's width) gap above which a loop counts as open
-CLOSE_TOL = 1e-6
+CLOSE_TOL = 1e-4
 #: relative distance outside the domain clipped silently / clipped with a warning (beyond: an error)
 OUTSIDE_SILENT, OUTSIDE_WARN = 1e-9, 1e-2
 
