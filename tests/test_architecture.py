@@ -22,7 +22,8 @@ PACKAGES = {"smem_core": ROOT / "smem_core", "smem_plugins": ROOT / "plugins", "
 #: its own layer and lower ones. The longest matching prefix decides a module's layer.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("smem_core", "smem_core.errors", "smem_core.params", "smem_core.runtime", "smem_core.hookspecs",
-              "smem_core.geometry", "smem_core.refinement", "smem_core.linalg", "smem_core.output")),
+              "smem_core.geometry", "smem_core.refinement", "smem_core.formulations", "smem_core.linalg",
+              "smem_core.output")),
     ("kernels", ("smem_core.kernels",)),
     ("kinematics", ("smem_core.kinematics",)),
     ("energies", ("smem_core.energies",)),

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import SmemError
 from . import report
 from .environment import PeakMemory, environment, limit_threads
-from .measures import MEASURES, BaselineReference, CantileverReference, level_of, make_reference
+from .measures import MEASURES, BaselineReference, CantileverReference, PeerReference, level_of, make_reference
 from .suites import Suite, apply_point, get_path, label, load_suite, matches, swept_paths
 
 
@@ -172,6 +172,42 @@ def _time_steps(art: dict, steps: int, step_repeats: int) -> dict:
 
 
 # ---------------------------------------------------------------------- peers
+def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
+    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder (:mod:`.fem_solids`), one row per
+    element size ``spec["sizes"]`` [m], and the Richardson extrapolation of each answer in the size."""
+    from . import fem_peer, fem_solids
+
+    geo = suite.scene.get("geometry") or {}
+    if geo.get("type") != "cylinder":
+        raise SmemError(f"peer problem 'cylinder' needs a cylinder geometry in the base scene, got {geo.get('type')!r}")
+    mats = suite.scene.get("materials") or [{}]
+    mat = mats[0]
+    g = float(np.linalg.norm((suite.scene.get("loads") or [{}])[0].get("acceleration", [0.0, -9.8, 0.0])))
+    series = "FEM P2 curved"
+    rows, answers, sizes = [], {}, []
+    for h in spec["sizes"]:
+        with PeakMemory() as mem:
+            res = fem_solids.solve_cylinder(float(geo.get("radius", 0.5)), float(geo.get("height", 1.0)),
+                                            float(mat["youngs_modulus"]), float(mat["poisson_ratio"]),
+                                            float(mat["density"]), g, float(h), modal=bool(spec.get("modal", True)))
+        secs = dict(res.seconds)
+        secs["total"] = secs.get("static", 0.0) + secs.get("eigen_solve", 0.0)
+        values = {"end_deflection": res.end_deflection, "first_frequency": res.first_frequency,
+                  "volume": res.volume}
+        rows.append({"kind": "peer", "series": series, "label": f"{series} h={h:g}", "point": {}, "status": "ok",
+                     "seconds": secs, "memory": {"peak_mib": mem.peak_mib, "increase_mib": mem.increase_mib},
+                     "sizes": {"dofs": res.dofs, "tetrahedra": res.tetrahedra, "h": res.h}, "values": values})
+        for key in ("end_deflection", "first_frequency"):
+            if values[key] is not None:
+                answers.setdefault(key, []).append(values[key])
+        sizes.append(float(h))
+    extrap = {}
+    if spec.get("extrapolate", True) and len(sizes) >= 3:
+        extrap[series] = {key: fem_peer.richardson(vals, sizes) for key, vals in answers.items()}
+    return rows, extrap
+
+
+# ---------------------------------------------------------------------- peers on the cantilever
 def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[list[dict], dict]:
     """The suite's FEM peers (on the cantilever of the base scene); rows and Richardson extrapolations."""
     from . import fem_peer
@@ -181,10 +217,17 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
     extrap: dict = {}
     if not suite.get("peers"):
         return rows, extrap
-    beam = Cantilever.from_scene(suite.scene) if suite.scene.get("geometry") else Cantilever()
+    beam = None
     for spec in suite.get("peers"):
         element = spec["element"]
         problem = spec.get("problem", "cantilever")
+        if problem == "cylinder":
+            row_list, ex = _cylinder_peer(suite, spec)
+            rows += row_list
+            extrap.update(ex)
+            continue
+        if beam is None:
+            beam = Cantilever.from_scene(suite.scene) if suite.scene.get("geometry") else Cantilever()
         series = f"FEM {element}"
         answers: dict[str, list] = {}
         sizes = []
@@ -222,6 +265,14 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
         if spec.get("extrapolate", True):
             extrap[series] = {key: fem_peer.richardson(vals, sizes) for key, vals in answers.items()
                               if all(v is not None for v in vals)}
+    if isinstance(reference, PeerReference):
+        p2 = extrap.get("FEM P2 curved", {})
+        for key in reference.config:
+            val = p2.get(key, {}).get("value")
+            if val is None:
+                finest = [r for r in rows if r["series"] == "FEM P2 curved" and key in r["values"]]
+                val = finest[-1]["values"][key] if finest else None
+            reference.peer_values[key] = val
     if isinstance(reference, CantileverReference):
         p2 = extrap.get("FEM P2", {})
         for key in ("tip_deflection", "first_frequency", "twist_energy"):

@@ -79,6 +79,8 @@ MEASURES: dict[str, Measure] = {
                 _weights),
         Measure("tip_deflection", "mechanics", "static tip deflection of a cantilever under gravity [m]",
                 _mechanics("tip_deflection")),
+        Measure("end_deflection", "mechanics", "static deflection of a cantilever's free end face under gravity, "
+                "area mean [m]", _mechanics("end_deflection")),
         Measure("first_frequency", "mechanics", "first eigenfrequency of the pinned model [Hz]",
                 _mechanics("first_frequency")),
         Measure("steps", "mechanics", "seconds per time step (median and spread)", _mechanics("steps")),
@@ -276,7 +278,33 @@ def _gradient_difference(a, ga, b, gb) -> float:
     return best
 
 
-REFERENCES = {cls.type: cls for cls in (Reference, ExactSolidReference, CantileverReference, BaselineReference)}
+class PeerReference(Reference):
+    """The in-run FEM peer's answers (set by the harness): for curved solids with no closed form.
+
+    Config keys name the measures it references (``end_deflection``, ``first_frequency``): ``"peer"``
+    (the P2 peer's Richardson extrapolation in the element size, or its finest answer) or a number.
+    """
+
+    type = "peer"
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.peer_values: dict = {}
+
+    def values(self, scene):
+        out = {}
+        for key, choice in self.config.items():
+            if isinstance(choice, (int, float)):
+                out[key] = float(choice)
+            elif choice == "peer":
+                out[key] = self.peer_values.get(key)
+            else:
+                raise SmemError(f"reference {key}: unknown choice {choice!r}; use a number or peer")
+        return out
+
+
+REFERENCES = {cls.type: cls for cls in (Reference, ExactSolidReference, CantileverReference, BaselineReference,
+                                        PeerReference)}
 
 
 def make_reference(config: dict | None) -> Reference:

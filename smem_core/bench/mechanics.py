@@ -10,6 +10,9 @@ units, materials, loads and conditions of the scene apply), timed as
   integrator is static (``quasi_static``) is solved with it, all its load
   steps (timed ``static_solve``); any other scene by one linear solve
   ``K u = f`` at the rest state (small strain).
+- ``end_deflection`` [m]: the area mean of ``-u_y`` over the free end face (the surface samples in the
+  plane of the model's far end along its longest axis), solved like ``tip_deflection``; for any cantilever
+  whatever its section (the curved-model study's measure, and the curved FEM peer's).
 - ``first_frequency`` [Hz]: the lowest root of ``det(K - omega^2 M) = 0`` on the
   free DOFs at the rest state (shift-invert Lanczos, ``eigsh`` about 0, on a
   dense Cholesky or sparse LU factor of K; timed ``eigen_solve``). The error
@@ -100,6 +103,9 @@ class Mechanics:
             tip = np.array([[beam.length, 0.0, 0.0]]) / self.unit  # rest position, model units (y = 0)
             x = self.kin.deform(q / self.unit, tip) * self.unit
             out = {"tip_deflection": float(-x[0, 1])}
+        elif name == "end_deflection":
+            q = self._static_state()
+            out = {"end_deflection": self._end_deflection(q)}
         elif name == "first_frequency":
             out = {"first_frequency": self._first_frequency()}
         elif name == "twist_energy":
@@ -114,6 +120,21 @@ class Mechanics:
             raise SmemError(f"mechanics: no measure {name!r}")
         self._values[name] = out
         return out
+
+    def _end_deflection(self, q: np.ndarray) -> float:
+        """Area mean of ``-u_y`` [m] over the surface samples in the plane of the model's far end along its
+        longest axis (the free end face of a cantilever clamped at the near end), from the surface ``J q``."""
+        kin = self.kin
+        X = kin.sample_points()
+        box = kin.model.bounding_box()
+        axis = int(np.argmax(box[1] - box[0]))
+        on = np.abs(X[:, axis] - box[1, axis]) <= 1e-9 * float(np.linalg.norm(box[1] - box[0]))
+        if not on.any():
+            raise SmemError("end_deflection: no surface sample lies on the far end of the model along its longest "
+                            "axis; the measure needs a flat end face there")
+        a = kin.sample_areas()[on]
+        u = (kin.sample_basis() @ (q / self.unit - kin.q0))[on] * self.unit
+        return float(-(a @ u[:, 1]) / a.sum())
 
     def _first_frequency(self) -> float:
         sysm = self.system

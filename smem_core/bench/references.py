@@ -283,7 +283,14 @@ def exact_solid(geometry: dict) -> ExactSolid:
     kind = geometry.get("type")
     if kind not in _SOLIDS:
         raise ValueError(f"no exact solid for geometry type {kind!r}; known: {', '.join(_SOLIDS)}")
-    params = {k: v for k, v in geometry.items() if k not in ("type", "divisions", "degree", "slabs")}
+    from ..stages.geometry import SHARED_PARAMS
+
+    # placement and refinement leave the exact solid of an unplaced generator as it is only at their defaults
+    moved = [k for k in SHARED_PARAMS if geometry.get(k) not in (None, SHARED_PARAMS[k].default)]
+    if moved:
+        raise ValueError(f"no exact solid for a {kind} with {', '.join(moved)} set")
+    params = {k: v for k, v in geometry.items()
+              if k not in ("type", "divisions", "degree", "slabs", *SHARED_PARAMS)}
     return _SOLIDS[kind](**params)
 
 

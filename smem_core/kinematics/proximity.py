@@ -137,13 +137,17 @@ def closest_point_jacobian(part, X: np.ndarray, Y: np.ndarray, params: np.ndarra
 
 
 def _at_bounds(part, params: np.ndarray) -> np.ndarray:
-    """(h,) True where a parameter lies on a (non-closed) bound of the part's domain."""
+    """(h,) True where a parameter lies on a (non-closed) bound of the part's domain, or on one of its
+    trimming loops (a part with ``on_boundary(params)``, such as a trimmed NURBS surface)."""
     dom = np.array(part.domain, dtype=float)
     lo, hi = dom[:, 0], dom[:, 1]
     tol = 1e-9 * (hi - lo)
     closed = np.array(part.closed() if hasattr(part, "closed") else (False, False), dtype=bool)
     at = (params <= lo + tol) | (params >= hi - tol)
-    return np.any(at & ~closed, axis=1)
+    out = np.any(at & ~closed, axis=1)
+    if hasattr(part, "on_boundary") and len(params):
+        out |= np.asarray(part.on_boundary(params), dtype=bool)
+    return out
 
 
 def grad_ray_distance(u: np.ndarray, d: np.ndarray, h: np.ndarray, N: np.ndarray, J: np.ndarray) -> np.ndarray:
