@@ -102,6 +102,15 @@ SECTIONS: dict[str, dict[str, Param]] = {
         ),
         "extra": Param("integer", "sample points per span and direction beyond degree + 1", default=1, minimum=0, maximum=16),
     },
+    "runtime": {
+        "arch": Param(
+            "json", "the taichi backend the kernels (per-point materials, ray caster) run on: cpu, cuda, vulkan, "
+            "or gpu (whichever GPU backend is found); always in double precision, and a backend without it or "
+            "absent on the machine is an error; the sparse solves stay on the CPU; null: the SMEM_ARCH "
+            "environment variable, else cpu (SMEM_ARCH also wins over a value given here)",
+            default=None, schema={"enum": [None, "cpu", "cuda", "vulkan", "gpu"]},
+        ),
+    },
     "tessellation": {
         "resolution": Param(
             "integer", "triangles' subdivisions per knot span, for ray casting and display", default=8, minimum=1, maximum=256
@@ -113,6 +122,7 @@ SECTION_DOCS = {
     "": "the scene",
     "kinematics": "the shape-matching kinematics: fit order, samples, weights and origins",
     "kinematics.samples": "surface samples used for fitting and area integrals",
+    "runtime": "where the kernels run (taichi backend)",
     "tessellation": "triangle meshes of the parts, used for ray casting and output",
     "coupling": "the error term that couples the parts' fits to their surfaces (docs/design.md section 10.2)",
 }

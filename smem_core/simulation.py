@@ -47,6 +47,7 @@ from .dynamics.system import MechanicalSystem
 from .errors import SmemError
 from .linalg import blas_threads
 from .output import RunFolder, atomic_write, hash_scene, json_safe
+from .runtime import ensure_taichi
 from .scene import Scene, load_scene
 from .stages.integrator import State, StepError
 
@@ -149,6 +150,7 @@ def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None =
             return Preprocessed(disc, True, key, path, time.perf_counter() - t0)
         except (OSError, ValueError, KeyError) as exc:
             note = f"cache file unreadable ({exc}); recomputed"
+    ensure_taichi(sc.get("runtime.arch"))  # the scene's backend, before a kernel starts taichi on the default
     km = build(sc)
     disc = Discretisation.from_kinematic_model(km)
     if path is not None:
@@ -264,6 +266,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     t_start = time.perf_counter()
     sc = load_scene(scene)
     _require_available(sc)
+    ensure_taichi(sc.get("runtime.arch"))
     if sc.get("integrator") is None:
         raise SmemError(f"{sc.source}: $.integrator: the scene has no integrator, so there is nothing to run; "
                         'add one, e.g. "integrator": {"type": "linearly_implicit_euler", "dt": 0.01}')
