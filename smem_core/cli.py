@@ -194,6 +194,9 @@ def _cmd_bench(args) -> int:
     from .bench.harness import run_suite
 
     log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    from .batch import make_executor
+
+    executor = make_executor(args.executor) if suites else None
     several = len(args.suite) > 1
     results_root = Path(args.out or Path("benchmarks") / "results")
 
@@ -211,15 +214,45 @@ def _cmd_bench(args) -> int:
             raise SmemError(f"{path}: {exc}") from None
         summaries.append({"suite": name, "out": str(out), "runs": len(result["rows"]),
                           "counts": result["counts"]["total"], "wall_seconds": round(result["wall_s"], 1)})
-    for suite in suites:
-        out = folder(suite.name)
-        result = run_suite(suite, out, threads=args.threads, repeats=args.repeats, warmup=args.warmup,
-                           peers=not args.no_peers, plots=not args.no_plots, only=args.only, log=log)
-        summaries.append({"suite": result["suite"], "out": str(out), "configurations": len(result["rows"]),
-                          "failed": sum(r["status"] != "ok" for r in result["rows"]), "peers": len(result["peers"]),
-                          "wall_seconds": round(result["wall_seconds"], 1),
-                          "files": ["results.json", "results.csv", "results.md", *result["plots"]]})
+    try:
+        for suite in suites:
+            out = folder(suite.name)
+            result = run_suite(suite, out, threads=args.threads, repeats=args.repeats, warmup=args.warmup,
+                               peers=not args.no_peers, plots=not args.no_plots, only=args.only, log=log,
+                               executor=executor)
+            summaries.append({"suite": result["suite"], "out": str(out), "configurations": len(result["rows"]),
+                              "failed": sum(r["status"] != "ok" for r in result["rows"]),
+                              "peers": len(result["peers"]), "wall_seconds": round(result["wall_seconds"], 1),
+                              "files": ["results.json", "results.csv", "results.md", *result["plots"]]})
+    finally:
+        if executor is not None:
+            executor.close()
     print(json.dumps(summaries[0] if len(summaries) == 1 else summaries, indent=2))
+    return 0
+
+
+def _cmd_batch(args) -> int:
+    from .batch import make_executor, run_batch
+
+    if args.workers is not None and args.workers < 1:
+        raise SmemError("--workers: give at least 1 worker")
+    log = (lambda *a: None) if args.quiet else (lambda msg: print(f"smem: {msg}", file=sys.stderr, flush=True))
+    from .batch import plan_batch
+
+    if args.resume and args.overwrite:
+        raise SmemError("--resume and --overwrite: give one of them")
+    # bad scenes and occupied folders fail before a cluster starts
+    plan_batch(args.scenes, args.out, overwrite=False, resume=args.resume or args.overwrite)
+    with make_executor(args.executor, n_workers=args.workers) as executor:
+        result = run_batch(args.scenes, args.out, executor, overwrite=args.overwrite, resume=args.resume, log=log)
+    print(json.dumps({"out": result["out"], "executor": result["executor"]["type"],
+                      "workers": result["executor"]["workers"], "counts": result["counts"],
+                      "wall_seconds": round(result["wall_seconds"], 2),
+                      "files": ["batch.json", "batch.csv", "batch.md"]}, indent=2))
+    failed = [r for r in result["runs"] if r["status"] != "finished"]
+    if failed:
+        raise SmemError(f"{len(failed)} of {len(result['runs'])} runs did not finish (see {args.out}/batch.md): "
+                        + "; ".join(f"{r['name']}: {r.get('message') or r['status']}" for r in failed))
     return 0
 
 
@@ -352,7 +385,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-peers", action="store_true", help="skip the FEM peer")
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--executor", default="serial",
+                   help="serial (default: one configuration after another here), dask (a local cluster, one "
+                        "single-threaded worker per core) or dask=ADDRESS (a Dask scheduler)")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("batch", help="run independent scenes as Dask tasks into --out/<scene name>")
+    p.add_argument("scenes", nargs="+", help="scene JSON files")
+    p.add_argument("--out", required=True, help="folder of the runs (one sub-folder per scene) and batch.json/csv/md")
+    p.add_argument("--executor", default="dask",
+                   help="dask (default: a local cluster, one single-threaded worker per core), dask=ADDRESS "
+                        "(a Dask scheduler whose workers see the same files) or serial")
+    p.add_argument("--workers", type=int, help="workers of the local cluster (default: the cores)")
+    p.add_argument("--resume", action="store_true", help="continue unfinished runs in --out, keep finished ones")
+    p.add_argument("--overwrite", action="store_true", help="replace earlier runs in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("profile", help="profile a few steps of a scene by stage, and measure what each skip saves")
     p.add_argument("scene", help="scene JSON file")

@@ -32,7 +32,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
                   "smem_core.scene_docs")),
     ("pipeline", ("smem_core.pipeline",)),
     ("simulation", ("smem_core.simulation", "smem_core.testing")),
-    ("bench", ("smem_core.bench",)),
+    ("bench", ("smem_core.bench", "smem_core.batch")),
     ("entry", ("smem_core.cli", "smem")),
 )
 #: plugins sit beside the core, above it through the registry: they may import each other and the

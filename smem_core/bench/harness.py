@@ -236,15 +236,31 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
 
 
 # ---------------------------------------------------------------------- the suite
+def _configuration_task(job: tuple) -> tuple[dict, dict]:
+    """One configuration as an executor task (:mod:`smem_core.batch`): the row records where it ran."""
+    from ..batch import _TASK_LOCK, machine_record
+    from ..runtime import ensure_taichi
+
+    suite, point, reps, warm, reference = job
+    with _TASK_LOCK:  # taichi runs one kernel stream per process
+        ensure_taichi()
+        row, arrays = run_configuration(suite, point, repeats=reps, warmup=warm, reference=reference)
+    row["machine"] = machine_record()
+    return row, arrays
+
+
 def run_suite(source, out_dir: str | Path, *, threads: int | None = None, repeats: int | None = None,
               warmup: int | None = None, peers: bool = True, plots: bool = True, only: str | None = None,
-              log=print) -> dict:
+              log=print, executor=None) -> dict:
     """Run a suite (file path, dict or :class:`Suite`) and write its results into ``out_dir``.
 
     threads: taichi and BLAS threads (default: the suite's ``threads``, 2, and ``blas_threads``, the same);
     repeats/warmup override the suite's;
-    only: run the configurations whose label contains this text. Returns the result dict
-    (also written as ``results.json``).
+    only: run the configurations whose label contains this text;
+    executor: runs the configurations (:mod:`smem_core.batch`; default serial, in this process, one
+    after another; a Dask executor runs them as tasks on its workers, each with the workers' threads,
+    so their times are those of a worker). Each row records its ``machine`` (hostname, pid, worker).
+    Returns the result dict (also written as ``results.json``).
     """
     suite = source if isinstance(source, Suite) else load_suite(source)
     # taichi's threads take effect when it starts (first suite of a process); BLAS's at once
@@ -266,14 +282,26 @@ def run_suite(source, out_dir: str | Path, *, threads: int | None = None, repeat
         peer_rows, extrap = run_peers(suite, reference)
 
     points = [p for p in suite.points if only is None or only in label(p)] if suite.get("measures") else []
-    rows, arrays = [], []
-    for i, point in enumerate(points):
-        log(f"{suite.name}: [{i + 1}/{len(points)}] {label(point)}")
-        row, arr = run_configuration(suite, point, repeats=reps, warmup=warm, reference=reference)
-        if row["status"] != "ok":
-            log(f"    {row['status']}: {row.get('message')}")
-        rows.append(row)
-        arrays.append(arr)
+    from ..batch import SerialExecutor
+
+    executor = executor or SerialExecutor()
+    rows, arrays = [None] * len(points), [None] * len(points)
+    jobs = [(suite, point, reps, warm, reference) for point in points]
+    if executor.name == "serial":  # one after another: say which before it runs
+        for i, point in enumerate(points):
+            log(f"{suite.name}: [{i + 1}/{len(points)}] {label(point)}")
+            rows[i], arrays[i] = _configuration_task(jobs[i])
+            if rows[i]["status"] != "ok":
+                log(f"    {rows[i]['status']}: {rows[i].get('message')}")
+    else:
+        log(f"{suite.name}: {len(points)} configurations on {executor.name}")
+        for done, (i, (row, arr)) in enumerate(executor.map(_configuration_task, jobs,
+                                                              keys=[f"{suite.name}-{i}" for i in range(len(jobs))])):
+            rows[i], arrays[i] = row, arr
+            log(f"{suite.name}: [{done + 1}/{len(points)}] {label(points[i])}: {row['status']} on "
+                f"{row['machine']['hostname']}:{row['machine']['pid']}"
+                + (f" ({row.get('message')})" if row["status"] != "ok" else ""))
+    env["executor"] = executor.describe()
 
     if isinstance(reference, BaselineReference):
         where = reference.config.get("where", {})

@@ -190,6 +190,7 @@ def write_markdown(path: Path, result: dict, plots: list[str]) -> None:
         "- versions: " + ", ".join(f"{k} {val}" for k, val in v.items() if val),
         f"- git commit: {env['git_commit']}",
         f"- threads: {json.dumps(json_safe(env['threads']))}",
+        f"- executor: {json.dumps(json_safe(env.get('executor', {'type': 'serial'})))}",
         f"- primary error: {result.get('error') or 'none'}; time for ratios and the Pareto front: "
         f"{result.get('time')}; ratios against: {against}; repeats {result['repeats']}, warm-up builds "
         f"{result['warmup']}; times are medians over the repeats",
@@ -199,6 +200,8 @@ def write_markdown(path: Path, result: dict, plots: list[str]) -> None:
     if result["rows"]:
         columns = [("configuration", "label"), ("status", "status")] + [tuple(c) for c in result["table"]] \
             if result.get("table") else default_columns(result)
+        if env.get("executor", {}).get("type", "serial") != "serial":  # where each configuration ran
+            columns = columns + [("host", "machine.hostname"), ("pid", "machine.pid"), ("worker", "machine.worker")]
         lines += ["## Configurations", "", markdown_table(result["rows"], columns), "",
                   "Every measured value, stage time and error is in results.csv and results.json.", ""]
     failed = [r for r in result["rows"] if r["status"] != "ok"]
