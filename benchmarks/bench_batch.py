@@ -110,6 +110,10 @@ def main(argv=None) -> int:
         "throughput_ratio": t_serial / t_dask,
         "throughput_ratio_with_cluster_start": t_serial / (t_dask + t_start),
         "all_finished": ok, "last_frames_equal": all(equal),
+        # per-step time inside a run, dask over serial: near 1 on free cores; about 2 x workers / cores
+        # (or more) when other work holds the cores, which is then what limits the throughput ratio
+        "step_median_ratio_dask_over_serial": float(np.median([r["step_median_s"] for r in dask["runs"]])
+                                                    / np.median([r["step_median_s"] for r in serial["runs"]])),
         "dask_processes": sorted({r["machine"]["pid"] for r in dask["runs"]}),
         "executor": dask["executor"],
         "load_average_before": list(load_before), "load_average_after": list(load_after),
@@ -122,6 +126,7 @@ def main(argv=None) -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     print(json.dumps({k: out[k] for k in ("serial_wall_s", "dask_wall_s", "throughput_ratio", "last_frames_equal",
+                                          "step_median_ratio_dask_over_serial",
                                           "load_average_before", "load_average_after")}, indent=1))
     return 0 if ok and all(equal) else 1
 

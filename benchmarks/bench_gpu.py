@@ -62,7 +62,7 @@ def measure(arch: str, slabs: int, steps: int) -> dict:
     second = preprocess(sc, cache=False)
     out["preprocess_s"] = time.perf_counter() - t0
     out["preprocess_stages_s"] = {k: float(v) for k, v in second.disc.timings.items()}
-    out["dofs"] = int(second.disc.n_control_points * 3)
+    out["dofs"] = int(second.disc.n_dofs)
     out["quadrature_points"] = int(second.disc.n_points)
     del first
     with tempfile.TemporaryDirectory() as tmp:
@@ -93,6 +93,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--slabs", type=int, default=27, help="slabs of the beam (27: 2,970 DOFs)")
     ap.add_argument("--archs", default="cpu,cuda,vulkan")
+    ap.add_argument("--results", default=str(HERE / "results" / "gpu"), help="folder of <kind>.json")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure this arch here, print JSON
     args = ap.parse_args(argv)
     if args.one:
@@ -132,7 +133,7 @@ def main(argv=None) -> int:
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    path = HERE / "results" / "gpu" / f"{kind}.json"
+    path = Path(args.results) / f"{kind}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     print(json.dumps({"file": str(path), "speedup_over_cpu": speedups,

@@ -152,7 +152,15 @@ class DaskExecutor:
         futures = {self.client.submit(fn, item, key=f"smem-{k}-{stamp}", pure=False, retries=self.retries): i
                    for i, (k, item) in enumerate(zip(keys, items))}
         for fut in as_completed(list(futures)):
-            yield futures[fut], fut.result()
+            try:
+                result = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the task's workers died too often
+                for other in futures:
+                    other.cancel()
+                raise ExecutorError(f"task {keys[futures[fut]]} failed on the Dask cluster "
+                                    f"({type(exc).__name__}: {exc}); the runs finished so far are kept, "
+                                    "continue with --resume") from None
+            yield futures[fut], result
 
     def describe(self) -> dict:
         info = self.client.scheduler_info()

@@ -100,3 +100,21 @@ def test_a_run_on_the_gpu_matches_the_cpu_run(arch, tmp_path):
         frames[a] = np.load(out / "state" / "frame_000002.npz")["q"]
     # the same f64 arithmetic in another order (parallel sums): agreement to rounding
     np.testing.assert_allclose(frames[arch], frames["cpu"], rtol=1e-9, atol=1e-12)
+
+
+def test_the_gpu_benchmark_runs_on_a_machine_without_a_gpu_and_records_why(tmp_path):
+    # a small beam (2 slabs) and 4 steps: the script's flow, not its timings
+    archs = "cpu,cuda"
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_gpu.py"), "--kind", "t", "--archs", archs,
+                        "--slabs", "2", "--steps", "4", "--results", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300,
+                       env={k: v for k, v in os.environ.items() if k != "SMEM_ARCH"})
+    assert r.returncode == 0, r.stderr
+    out = json.loads((tmp_path / "t.json").read_text())
+    cpu = out["results"]["cpu"]
+    assert cpu["arch"] == "cpu" and cpu["dofs"] == 270 and cpu["step_s"]["n"] == 2  # 10 parts x 27 DOFs
+    assert cpu["preprocess_s"] > 0 and "quadrature" in cpu["preprocess_stages_s"]
+    if "cuda" in runtime.available_archs():
+        assert out["results"]["cuda"]["arch"] == "cuda" and "cuda" in out["speedup_over_cpu"]
+    else:
+        assert "no usable cuda backend" in out["results"]["cuda"]["error"] and out["speedup_over_cpu"] == {}
