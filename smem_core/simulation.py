@@ -57,6 +57,7 @@ from . import cache as _cache
 from .cache import cache_dir  # noqa: F401  (the cache folder, also reached from here)
 from .monitor import RunMonitor, Trip
 from .output import RunFolder, RunFolderError, hash_scene, json_safe
+from .runtime import ensure_taichi
 from .scene import Scene, load_scene
 from .stages.integrator import State, StepError
 
@@ -166,6 +167,7 @@ def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None =
         if problem:
             notes.append(problem)
             _warn(log, f"preprocessing: {problem}")
+    ensure_taichi(sc.get("runtime.arch"))  # the scene's backend, before a kernel starts taichi on the default
     km = build(sc)
     disc = Discretisation.from_kinematic_model(km)
     if path is not None:
@@ -297,6 +299,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     t_start = time.perf_counter()
     sc = load_scene(scene)
     _require_available(sc)
+    ensure_taichi(sc.get("runtime.arch"))
     if sc.get("integrator") is None:
         raise SmemError(f"{sc.source}: $.integrator: the scene has no integrator, so there is nothing to run; "
                         'add one, e.g. "integrator": {"type": "linearly_implicit_euler", "dt": 0.01}')
