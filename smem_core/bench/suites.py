@@ -91,18 +91,23 @@ _PLOT_SCHEMA = {
 _PEER_SCHEMA = {
     "type": "object",
     "additionalProperties": False,
-    "required": ["type", "element", "divisions"],
+    "required": ["type", "element"],
     "properties": {
         "type": {"const": "fem"},
-        "problem": {"enum": ["cantilever", "twist"]},
+        "problem": {"enum": ["cantilever", "twist", "cylinder"]},
         "element": {"enum": ["P1", "P2"]},
         "divisions": {"type": "array", "minItems": 1,
                       "items": {"type": "array", "items": {"type": "integer", "minimum": 1}, "minItems": 3,
                                 "maxItems": 3}},
+        "sizes": {"type": "array", "minItems": 1, "items": {"type": "number", "exclusiveMinimum": 0}},
         "repeats": {"type": "integer", "minimum": 1},
         "modal": {"type": "boolean"},
         "extrapolate": {"type": "boolean"},
     },
+    # the box-beam problems take structured divisions, the curved cylinder element sizes (P2 only)
+    "if": {"properties": {"problem": {"const": "cylinder"}}, "required": ["problem"]},
+    "then": {"required": ["sizes"], "properties": {"element": {"const": "P2"}}},
+    "else": {"required": ["divisions"]},
 }
 
 SUITE_SCHEMA: dict = {
