@@ -359,13 +359,16 @@ def control_points_for(km, u: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
 
 def small_discretisation(model: str = "box", order: int = 2):
     """A :class:`~smem_core.dynamics.Discretisation` of a small model (``"box"``: 6 biquadratic faces,
-    162 DOFs; ``"beam"``: two unjoined slabs, 270 DOFs), preprocessed once per process."""
+    162 DOFs; ``"beam"``: two unjoined slabs, 270 DOFs) with the paper's formulation, preprocessed once per
+    process."""
     key = (model, int(order))
     if key not in _SMALL_CACHE:
         from .dynamics.discretisation import Discretisation
         from .pipeline import build
 
-        scene = {**SMALL_MODELS[model], "kinematics": {"order": int(order)}}
+        # the paper's formulation: what these small systems check (integrators, materials, energies) does not
+        # depend on it, and its error term couples the two unjoined slabs of "beam" by a blended map
+        scene = {**SMALL_MODELS[model], "kinematics": {"order": int(order), "formulation": "paper"}}
         _SMALL_CACHE[key] = Discretisation.from_kinematic_model(build(scene))
     return _SMALL_CACHE[key]
 

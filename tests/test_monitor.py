@@ -118,7 +118,8 @@ def test_a_soft_beam_pulled_to_many_times_its_length_diverges_unless_the_limit_i
     # times the strain of 1 at the root is far beyond a stretch of 10
     sc = scene(materials=[{"type": "linear", "youngs_modulus": 1e3, "density": 1000.0}],
                loads=[{"type": "gravity", "acceleration": [5e4, 0.0, 0.0]}],
-               integrator={"type": "quasi_static"}, steps=2, steps_per_frame=1)
+               integrator={"type": "quasi_static"}, steps=2, steps_per_frame=1,
+               monitor={"inversion": False})  # such a stretch inverts points too: watch the stretch alone
     with pytest.raises(DivergedError, match=r"step 1 \(t = 0\.5\): strain: the largest principal stretch is \d+") as err:
         simulate(sc, tmp_path / "a", log=None)
     assert err.value.quantity == "stretch"

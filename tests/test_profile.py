@@ -14,7 +14,7 @@ def block(material: str = "neohookean") -> dict:
     return {
         "name": f"tiny_{material}",
         "geometry": {"type": "box", "lower": [0.0, 0.0, 0.0], "upper": [0.2, 0.1, 0.1], "divisions": 2, "degree": 1},
-        "kinematics": {"order": 1},
+        "kinematics": {"order": 1, "formulation": "paper"},
         "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 4},
         "materials": [{"type": material, "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": 1000.0}],
         "loads": [{"type": "gravity", "acceleration": [0.0, 0.0, -9.8]}],

@@ -41,10 +41,31 @@ def test_defaults_are_filled_after_validation_and_input_is_untouched(registry):
     assert raw == {"geometry": BOX}  # validation and filling do not mutate the input
     assert scene.get("kinematics.order") == 2
     assert scene.get("kinematics.samples") == {"rule": "gauss_legendre", "extra": 1}
-    assert scene.get("kinematics.weights.type") == "raycast_linear"
-    assert scene.get("quadrature.type") == "raycast"
+    # the default formulation (convergent) fills what the scene leaves out
+    assert scene.get("kinematics.formulation") == "convergent"
+    assert scene.get("kinematics.fit") == "shared_local"
+    assert scene.get("kinematics.origins.type") == "grouped"
+    assert scene.get("kinematics.weights.type") == "raycast_smooth"
+    assert scene.get("kinematics.weights.threshold") == 0.0
+    assert scene.get("quadrature.type") == "raycast_aligned"
+    assert scene.get("coupling.error") == "kernel"
     assert scene.get("materials") == []
     assert scene.get("geometry.divisions") == 1  # a stage's own default
+
+
+def test_the_paper_formulation_fills_the_published_method_and_explicit_keys_win(registry):
+    scene = load_scene({"geometry": dict(BOX), "kinematics": {"formulation": "paper"}}, registry)
+    assert scene.get("kinematics.fit") == "per_part"
+    assert scene.get("kinematics.origins.type") == "flow"
+    assert scene.get("kinematics.weights.type") == "raycast_linear"
+    assert scene.get("quadrature.type") == "raycast"
+    assert scene.get("coupling.error") == "blend"
+    mixed = load_scene({"geometry": dict(BOX), "kinematics": {"formulation": "paper", "fit": "shared"},
+                        "coupling": {"error": "own"}}, registry)
+    assert mixed.get("kinematics.fit") == "shared" and mixed.get("coupling.error") == "own"
+    assert mixed.get("kinematics.origins.type") == "flow"
+    err = _problems({"geometry": dict(BOX), "kinematics": {"formulation": "fast"}}, registry)
+    assert "convergent" in dict(err.problems)["$.kinematics.formulation"]
 
 
 def test_unknown_keys_are_errors_with_the_valid_keys(registry):

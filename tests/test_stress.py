@@ -17,7 +17,7 @@ THREAD_VARIABLES = ("SMEM_THREADS", "SMEM_BLAS_THREADS", "OMP_NUM_THREADS", "OPE
 BLOCK = {
     "geometry": {"type": "box", "lower": [-0.1, -0.05, -0.025], "upper": [0.1, 0.05, 0.025], "divisions": 1,
                  "degree": 1},
-    "kinematics": {"order": 1},
+    "kinematics": {"order": 1, "formulation": "paper"},
     "quadrature": {"type": "raycast", "grid": [3, 3], "points_per_interval": 3},
     "materials": [{"type": "neohookean", "youngs_modulus": 1e6, "poisson_ratio": 0.3, "density": 1000.0}],
     "integrator": {"type": "linearly_implicit_euler", "dt": 1e-4},
@@ -26,7 +26,7 @@ BLOCK = {
 
 PINNED_CUBE = {
     "geometry": {"type": "box", "lower": [0.0, 0.0, 0.0], "upper": [0.1, 0.1, 0.1], "divisions": 2, "degree": 1},
-    "kinematics": {"order": 1},
+    "kinematics": {"order": 1, "formulation": "paper"},
     "quadrature": {"type": "raycast", "grid": [3, 3], "points_per_interval": 3},
     "materials": [{"type": "linear", "youngs_modulus": 1e6, "poisson_ratio": 0.3, "density": 1000.0}],
     "loads": [{"type": "traction", "parts": ["zmax_0_0", "zmax_0_1", "zmax_1_0", "zmax_1_1"],
@@ -38,7 +38,7 @@ PINNED_CUBE = {
 
 BEAM = {
     "geometry": {"type": "slab_beam", "length": 1.0, "width": 0.1, "height": 0.1, "slabs": 2, "degree": 1},
-    "kinematics": {"order": 1},
+    "kinematics": {"order": 1, "formulation": "paper"},
     "quadrature": {"type": "raycast", "grid": [3, 3], "points_per_interval": 4},
     "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": 1000.0}],
     "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
