@@ -28,7 +28,7 @@ def _one_blas_thread():
 
 @pytest.fixture(scope="module")
 def km():
-    return build({**SMALL_MODELS["box"], "kinematics": {"order": 2}})
+    return build({**SMALL_MODELS["box"], "kinematics": {"order": 2, "formulation": "paper"}})
 
 
 def _system(disc, material=None, loads=(), conditions=(), **kw):
@@ -181,7 +181,7 @@ def test_gravity_is_the_weight_and_tractions_and_point_forces_sum_to_their_total
     mass = 800.0 * disc.volumes.sum()
     np.testing.assert_allclose(s.f_ext.sum(axis=0), mass * g, rtol=1e-12)
     # f = P^T (rho v (x) g) with P the kinematic model's position operator
-    km = build({**SMALL_MODELS["box"], "kinematics": {"order": 2}})
+    km = build({**SMALL_MODELS["box"], "kinematics": {"order": 2, "formulation": "paper"}})
     f = km.position_operator().T @ (np.repeat(800.0 * km.quadrature_volumes, 3) * np.tile(g, disc.n_points))
     np.testing.assert_allclose(s.f_ext.reshape(-1), f, atol=1e-12 * np.abs(f).max())
     # work of gravity on a translation u is m g . u
