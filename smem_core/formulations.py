@@ -4,7 +4,8 @@ A scene picks one with ``kinematics.formulation``; every key the preset names th
 is filled from it before the defaults (keys the scene sets win). ``convergent`` is the default: the
 formulation that converges under refinement on slab beams and on curved multi-patch models
 (docs/convergence.md). ``paper`` is the Shape Matching Element Method as published: one polynomial per
-part, flow origins, linear ray-cast weights, the blended-map error term and the plain ray-cast rule.
+part, flow origins, linear ray-cast weights, the blended-map error term and the plain ray-cast rule (its volumes
+as the rays give them, without moment fitting).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ FORMULATIONS: dict[str, dict[str, object]] = {
         "kinematics.fit": "per_part",
         "kinematics.origins": {"type": "flow"},
         "kinematics.weights": {"type": "raycast_linear"},
-        "quadrature": {"type": "raycast"},
+        "quadrature": {"type": "raycast", "moment_fit": False},
         "coupling.error": "blend",
     },
 }

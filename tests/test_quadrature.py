@@ -56,7 +56,7 @@ def order(h, e):
 def errors(model, mesh, caster, V, I, C, **cfg):
     out = []
     for n in GRIDS:
-        q = RaycastQuadrature.from_config({"grid": [n, n], **cfg}).build(model, caster, mesh=mesh)
+        q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [n, n], **cfg}).build(model, caster, mesh=mesh)
         out.append((abs(q.total_volume - V) / V, np.linalg.norm(q.centroid() - C),
                     np.abs(q.inertia() - I).max() / np.abs(I).max()))
     return np.array(out)
@@ -100,7 +100,7 @@ def test_uniform_midpoints_stall_unless_the_points_per_interval_grow():
     assert gauss[-1, 2] < gauss[1, 2] / 30
     growing = []
     for n in GRIDS:
-        q = RaycastQuadrature.from_config({"grid": [n, n], "rule": "midpoint",
+        q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [n, n], "rule": "midpoint",
                                            "points_per_interval": n // 4}).build(model, caster, mesh=mesh)
         growing.append(np.abs(q.inertia() - I).max() / np.abs(I).max())
     assert order(1.0 / np.array(GRIDS), growing) > 1.5  # observed about 2
@@ -113,7 +113,7 @@ def test_midpoint_error_along_rays_is_second_order_in_points_per_interval():
     mesh = scene_mesh(model, 8)
     caster = mesh.caster()
     build = lambda rule, n: RaycastQuadrature.from_config(  # noqa: E731
-        {"grid": [24, 24], "rule": rule, "points_per_interval": n}).build(model, caster)
+        {"grid": [24, 24], "rule": rule, "points_per_interval": n, "moment_fit": False}).build(model, caster)
     ref = build("gauss_legendre", 2).second_moment(np.zeros(3))
     np.testing.assert_allclose(build("gauss_legendre", 5).second_moment(np.zeros(3)), ref, rtol=1e-12)
     diff = [np.abs(build("midpoint", n).second_moment(np.zeros(3)) - ref).max() for n in (2, 4, 8)]
@@ -129,7 +129,7 @@ def test_tessellation_error_floor_and_refinement():
         mesh = scene_mesh(model, res)
         caster = mesh.caster()
         for out, refine in ((raw, 0), (refined, 8)):
-            q = RaycastQuadrature.from_config({"grid": [200, 200], "refine": refine}).build(model, caster, mesh=mesh)
+            q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [200, 200], "refine": refine}).build(model, caster, mesh=mesh)
             out.append(abs(q.total_volume - V) / V)
     h = 1.0 / np.array([4, 8, 16])
     assert 1.8 < order(h, raw) < 2.2  # observed 1.97
@@ -146,14 +146,14 @@ def test_union_of_overlapping_boxes():
     # 6 x 6 grid over [0,3]^2 do not straddle any face, so both are exact
     model = overlapping_boxes()
     for axis in ("x", "y", "z"):
-        q = RaycastQuadrature.from_config({"grid": [6, 6], "axis": axis}).build(model)
+        q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [6, 6], "axis": axis}).build(model)
         assert q.total_volume == pytest.approx(15.0, rel=1e-12)
         assert q.report["unmatched_rays"] == 0
         np.testing.assert_allclose(q.centroid(), 1.5, rtol=1e-12)  # symmetric about (1.5, 1.5, 1.5)
-    q = RaycastQuadrature.from_config({"grid": [6, 6], "inside_rule": "parity"}).build(model)
+    q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [6, 6], "inside_rule": "parity"}).build(model)
     assert q.total_volume == pytest.approx(14.0, rel=1e-12)
     for rule, want in (("winding", 15.0), ("parity", 14.0)):
-        v = VoxelQuadrature.from_config({"grid": [6, 6, 6], "inside_rule": rule}).build(model)
+        v = VoxelQuadrature.from_config({"moment_fit": False, "grid": [6, 6, 6], "inside_rule": rule}).build(model)
         assert v.total_volume == pytest.approx(want, rel=1e-12) and len(v) == round(want / 0.125)
 
 
@@ -163,7 +163,7 @@ def test_rays_through_edges_shared_by_parts():
     tiles = box(divisions=2).parts
     for parts in (tiles, [p for p in tiles if not p.name.startswith("zmax")] + [box().parts[5]]):
         for rule in ("winding", "parity"):
-            q = RaycastQuadrature.from_config({"grid": [3, 3], "axis": "z", "inside_rule": rule}).build(
+            q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [3, 3], "axis": "z", "inside_rule": rule}).build(
                 Model(parts=parts))
             assert q.total_volume == pytest.approx(1.0, rel=1e-12)
             assert q.report["unmatched_rays"] == 0
@@ -171,7 +171,7 @@ def test_rays_through_edges_shared_by_parts():
                 assert q.report["merged_rays"] == 5  # 4 rays on an edge, 1 at the corner
     # two closed boxes sharing their bottom face: both crossings there are real, the union is [0,1]^2 x [0,2]
     stacked = Model(parts=box((0, 0, 0), (1, 1, 1)).parts + box((0, 0, 0), (1, 1, 2)).parts)
-    q = RaycastQuadrature.from_config({"grid": [4, 4], "axis": "z"}).build(stacked)
+    q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [4, 4], "axis": "z"}).build(stacked)
     assert q.total_volume == pytest.approx(2.0, rel=1e-12) and q.report["merged_rays"] == 0
 
 
@@ -181,26 +181,26 @@ def test_open_box_reports_unmatched_rays():
     parts = [p for p in box(divisions=2).parts if p.name != "zmax_0_0"]
     assert len(parts) == 23
     model = Model(parts=parts)
-    q = RaycastQuadrature.from_config({"grid": [8, 8], "axis": "z"}).build(model)
+    q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [8, 8], "axis": "z"}).build(model)
     assert q.report["unmatched_rays"] == 16 and q.report["dropped_intervals"] == 16
     assert q.total_volume == pytest.approx(0.75, rel=1e-12)
-    q = RaycastQuadrature.from_config({"grid": [8, 8], "axis": "x"}).build(model)
+    q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [8, 8], "axis": "x"}).build(model)
     assert q.report["unmatched_rays"] == 0 and q.total_volume == pytest.approx(1.0, rel=1e-12)
 
 
 def test_no_point_inside_is_a_clear_error_and_parity_ignores_orientation():
     patch = Model(parts=[flat_patch((0, 0, 0), (1, 0, 0), (0, 1, 0))])
     with pytest.raises(SmemError, match="closed"):
-        RaycastQuadrature.from_config({"grid": [4, 4], "axis": "z"}).build(patch)
+        RaycastQuadrature.from_config({"moment_fit": False, "grid": [4, 4], "axis": "z"}).build(patch)
     ball = sphere(1.0)
     inward = Model(parts=[p.with_control_points(-p.control_points) for p in ball.parts])  # x -> -x flips normals
     with pytest.raises(SmemError, match="oriented"):
-        RaycastQuadrature.from_config({"grid": [8, 8]}).build(inward)
-    a = RaycastQuadrature.from_config({"grid": [16, 16], "inside_rule": "parity"}).build(inward)
-    b = RaycastQuadrature.from_config({"grid": [16, 16]}).build(ball)
+        RaycastQuadrature.from_config({"moment_fit": False, "grid": [8, 8]}).build(inward)
+    a = RaycastQuadrature.from_config({"moment_fit": False, "grid": [16, 16], "inside_rule": "parity"}).build(inward)
+    b = RaycastQuadrature.from_config({"moment_fit": False, "grid": [16, 16]}).build(ball)
     assert a.total_volume == pytest.approx(b.total_volume, rel=1e-12)
     with pytest.raises(SmemError):
-        VoxelQuadrature.from_config({"grid": [4, 4, 4], "axis": "z"}).build(patch)
+        VoxelQuadrature.from_config({"moment_fit": False, "grid": [4, 4, 4], "axis": "z"}).build(patch)
 
 
 def test_voxel_and_raycast_agree():
@@ -208,9 +208,9 @@ def test_voxel_and_raycast_agree():
     model, V, I, C = solid("two_spheres")
     mesh = scene_mesh(model, 16)
     caster = mesh.caster()
-    r = RaycastQuadrature.from_config({"grid": [64, 64]}).build(model, caster, mesh=mesh)
+    r = RaycastQuadrature.from_config({"moment_fit": False, "grid": [64, 64]}).build(model, caster, mesh=mesh)
     assert r.report["axis"] == "x"
-    vox = [VoxelQuadrature.from_config({"grid": [n, n, n], "axis": "z"}).build(model, caster, mesh=mesh)
+    vox = [VoxelQuadrature.from_config({"moment_fit": False, "grid": [n, n, n], "axis": "z"}).build(model, caster, mesh=mesh)
            for n in (16, 32, 64)]
     ev = [abs(v.total_volume - V) / V for v in vox]
     assert ev[-1] < 5e-3 and ev[-1] < ev[0] / 3
@@ -258,3 +258,65 @@ def test_stage_declarations():
     assert rep["rays"] == 256 and rep["points"] == len(out) == 4 * rep["intervals"]
     assert rep["total_volume"] == pytest.approx(out.volumes.sum()) and rep["time_s"] > 0
     assert np.all(out.volumes > 0)
+
+
+# ---------------------------------------------------------------- moment fitting (every rule at its defaults)
+@pytest.mark.parametrize("rule", ["raycast", "raycast_aligned", "voxel"])
+@pytest.mark.parametrize("solid", [
+    {"type": "cylinder", "radius": 0.05, "height": 1.0},
+    {"type": "sphere", "radius": 1.0},
+    {"type": "torus", "major": 1.0, "minor": 0.25},
+    {"type": "tube", "inner": 0.4, "outer": 0.5, "height": 1.0},
+])
+def test_every_rule_integrates_volume_centroid_and_inertia_of_curved_solids_at_its_defaults(rule, solid):
+    # exact values: the closed forms of smem_core.bench.references (mathematics), not the quadrature
+    from smem_core.bench.references import exact_solid
+    from smem_core.testing import make_stage
+
+    exact = exact_solid(solid)
+    model = make_stage("geometry", solid).model()
+    q = make_stage("quadrature", {"type": rule}).build(model)
+    assert q.report["moment_fit"] == "done"
+    V = q.total_volume
+    c = q.volumes @ q.points / V
+    r = q.points - c
+    inertia = np.einsum("k,ki,kj->ij", q.volumes, r, r)
+    inertia = np.trace(inertia) * np.eye(3) - inertia
+    assert abs(V / exact.volume - 1) < 1e-4
+    assert np.linalg.norm(c - exact.centroid) < 1e-4 * exact.volume ** (1 / 3)
+    assert np.linalg.norm(inertia - exact.inertia) < 1e-4 * np.linalg.norm(exact.inertia)
+
+
+def test_moment_fitting_is_skipped_where_the_surface_does_not_bound_the_solid():
+    from smem_core.geometry import Model
+    from smem_plugins.geometry.generators import box, sphere
+    from smem_plugins.quadrature.raycast_aligned import AlignedRaycastQuadrature
+
+    # two overlapping spheres: the surface integrals would count the lens twice
+    a, b = sphere(1.0), sphere(1.0, center=(1.0, 0.0, 0.0))
+    q = AlignedRaycastQuadrature().build(Model(parts=a.parts + b.parts))
+    assert q.report["moment_fit"] == "skipped" and "overlap" in q.report["reason"]
+    # a box without its face x = 0, cast along y: every ray closes, but the surface bounds half the volume
+    # (the flux of the centred xi_x through the missing face is absent)
+    open_box = box()
+    keep = [p for p in open_box.parts if p.bounding_box()[1, 0] > 1e-9]
+    assert len(keep) == 5
+    q = AlignedRaycastQuadrature(axis="y").build(Model(parts=keep))
+    assert q.report["moment_fit"] == "skipped" and "does not bound" in q.report["reason"]
+    assert q.total_volume == pytest.approx(1.0, rel=1e-9)
+
+
+def test_moment_fitting_changes_the_volumes_little_and_leaves_an_unfitted_moment_closer():
+    # the fit matches degree <= 2; the degree-4 moment int z^4 dV of the cylinder (pi r^2 h^5 / 80) is not fitted,
+    # and the fitted rule must not make it worse than the raw one
+    from smem_plugins.geometry.generators import cylinder
+    from smem_plugins.quadrature.raycast_aligned import AlignedRaycastQuadrature
+
+    r, h = 0.05, 1.0
+    exact = np.pi * r ** 2 * h ** 5 / 80
+    raw = AlignedRaycastQuadrature(moment_fit=False).build(cylinder(r, h))
+    fit = AlignedRaycastQuadrature().build(cylinder(r, h))
+    np.testing.assert_array_equal(raw.points, fit.points)
+    assert fit.report["largest_change"] < 0.05
+    err = lambda q: abs(q.volumes @ q.points[:, 2] ** 4 / exact - 1)  # noqa: E731
+    assert err(fit) <= err(raw)

@@ -102,6 +102,31 @@ def cylinder(radius: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -
     return Model(parts=parts, source="generator:cylinder")
 
 
+def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -> Model:
+    """A hollow tube along z, centred at ``center``: four rational biquadratic parts.
+
+    The outer and inner lateral surfaces (the inner one facing the axis) and two annular caps, each the
+    segment of its profile revolved about z; normals point out of the solid.
+    """
+    a = _positive(inner, "inner radius", "tube")
+    b = _positive(outer, "outer radius", "tube")
+    if not a < b:
+        raise GeometryError(f"inner radius must be < outer radius, got inner={a}, outer={b}", part="tube")
+    h = _positive(height, "height", "tube")
+    c = _center(center, "tube")
+    w = np.ones(3)
+    knots = np.array([0, 0, 0, 1, 1, 1], dtype=float)
+    top, bot = 0.5 * h, -0.5 * h
+    mid = 0.5 * (a + b)
+    parts = [
+        _revolve(np.array([[b, top], [b, 0.0], [b, bot]]), w, knots, 2, c, "outer"),
+        _revolve(np.array([[a, bot], [a, 0.0], [a, top]]), w, knots, 2, c, "inner"),
+        _revolve(np.array([[a, top], [mid, top], [b, top]]), w, knots, 2, c, "cap_top"),
+        _revolve(np.array([[b, bot], [mid, bot], [a, bot]]), w, knots, 2, c, "cap_bottom"),
+    ]
+    return Model(parts=parts, source="generator:tube")
+
+
 def flat_patch(origin, edge_u, edge_v, degree: int = 1, name: str = "") -> NurbsSurface:
     """The parallelogram ``origin + s edge_u + t edge_v``, s, t in [0, 1], as a flat B-spline patch.
 
@@ -271,6 +296,22 @@ class CylinderSource(GeometrySource):
         return cylinder(self.config["radius"], self.config["height"], self.config["center"])
 
 
+class TubeSource(GeometrySource):
+    """A hollow tube along z: outer and inner lateral surfaces and two annular caps, rational biquadratic NURBS."""
+
+    type = "tube"
+    params = {
+        "inner": Param("number", "inner radius", default=0.4, unit=_LEN, exclusive_minimum=0),
+        "outer": Param("number", "outer radius (above inner)", default=0.5, unit=_LEN, exclusive_minimum=0),
+        "height": Param("number", "height along z", default=1.0, unit=_LEN, exclusive_minimum=0),
+        "center": _CENTER,
+    }
+
+    def load(self) -> Model:
+        c = self.config
+        return tube(c["inner"], c["outer"], c["height"], c["center"])
+
+
 class BoxSource(GeometrySource):
     """An axis-aligned box made of separate flat NURBS patches."""
 
@@ -310,4 +351,4 @@ class SlabBeamSource(GeometrySource):
         return slab_beam(c["length"], c["width"], c["height"], c["slabs"], c["degree"], c["axis"])
 
 
-GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, BoxSource, SlabBeamSource)
+GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, TubeSource, BoxSource, SlabBeamSource)

@@ -5,7 +5,8 @@ coordinates ``xi = (X - c) / s``, ``F = (xi_x^(a+1) y^b z^c / (a + 1), 0, 0)`` h
 ``div F = f / s``, so ``int_V f dV = s * sum over the surface of F . n dA``, evaluated with each
 part's Gauss-Legendre samples (exact for polynomial parts up to the rule's degree, and converging
 fast for rational ones). This holds for a closed, consistently oriented surface without overlaps;
-the caller checks that (no unmatched rays, and the surface volume agrees with the ray-cast volume).
+the caller checks that (no unmatched rays, no ray along which parts overlap, and the surface volume
+within 25 % of the ray-cast volume).
 
 Moment fitting (as in the embedded-domain quadratures of Müller, Kummer and Oberlack 2013, or
 Joulaian et al. 2016): keep the points of a ray-cast rule and change their volumes as little as
@@ -48,13 +49,13 @@ def surface_moments(model, center: np.ndarray, scale: float) -> np.ndarray:
 
 
 def fit_volumes(points: np.ndarray, volumes: np.ndarray, model, *, max_change: float = 0.5,
-                volume_tolerance: float = 0.02) -> tuple[np.ndarray, dict]:
+                volume_tolerance: float = 0.25) -> tuple[np.ndarray, dict]:
     """Volumes (k,) corrected so that the rule integrates the degree-2 monomials exactly, and a report.
 
     The correction is skipped (volumes returned unchanged, the report says why) where the surface
     moments cannot be trusted or the correction would be large: the surface volume differs from the
-    ray-cast one by more than ``volume_tolerance`` (relative; an open or self-overlapping model), or
-    some point's volume would change by more than ``max_change`` (relative).
+    ray-cast one by more than ``volume_tolerance`` (relative: inconsistent normals, or an opening the rays
+    did not see), or some point's volume would change by more than ``max_change`` (relative).
     """
     v = np.asarray(volumes, float)
     center = (v @ points) / v.sum()
@@ -73,3 +74,26 @@ def fit_volumes(points: np.ndarray, volumes: np.ndarray, model, *, max_change: f
         return v, report
     report.update(moment_fit="done", largest_change=float(np.abs(factor - 1.0).max()))
     return v * factor, report
+
+
+def moment_fit_param():
+    """The ``moment_fit`` parameter of the ray-cast rules."""
+    from smem_core.params import Param
+
+    return Param("boolean", "correct the volumes (least change) so that volume, centroid and inertia are those "
+                 "of the solid bounded by the surface (divergence theorem); skipped, and reported, where the "
+                 "surface is open or overlaps itself", default=True)
+
+
+def apply_moment_fit(enabled: bool, points: np.ndarray, volumes: np.ndarray, model, stats: dict):
+    """``(volumes, report)``: :func:`fit_volumes` where ``enabled``, every ray closed and no parts overlap
+    (``stats``: the ray casting's ``unmatched_rays`` and ``overlap_rays``); else the volumes unchanged."""
+    if not enabled:
+        return volumes, {"moment_fit": "off"}
+    if stats.get("unmatched_rays"):
+        return volumes, {"moment_fit": "skipped",
+                         "reason": f"{stats['unmatched_rays']} rays do not close (an open model)"}
+    if stats.get("overlap_rays"):
+        return volumes, {"moment_fit": "skipped", "reason": f"parts overlap along {stats['overlap_rays']} rays (the "
+                         "surface integrals would count the overlap twice)"}
+    return fit_volumes(points, volumes, model)

@@ -58,6 +58,8 @@ from smem_core.errors import SmemError
 from smem_core.params import Param, fill_defaults
 from smem_core.stages.quadrature import QuadratureRule, VolumeQuadrature, empty_quadrature_error
 
+from .moments import apply_moment_fit, moment_fit_param
+
 AXES = {"x": 0, "y": 1, "z": 2}
 
 
@@ -154,6 +156,7 @@ class Intervals:
     unmatched_rays: rays whose crossings do not close
     dropped: open tail intervals dropped
     merged_rays: rays whose coincident crossings of different parts were counted once
+    overlap_rays: rays along which parts overlap (winding count above 1 somewhere)
     """
 
     ray: np.ndarray
@@ -162,6 +165,7 @@ class Intervals:
     unmatched_rays: int
     dropped: int
     merged_rays: int = 0
+    overlap_rays: int = 0
 
 
 def _levels(t_keep, sign, offsets, counts, inside_rule):
@@ -222,6 +226,11 @@ def inside_intervals(ray: np.ndarray, t: np.ndarray, sign: np.ndarray, offsets: 
     h = len(t)
     inside, closed = _levels(t, sign, offsets, counts, inside_rule)
     unmatched = int(np.count_nonzero(~closed & (counts > 0)))
+    overlap = 0
+    if inside_rule == "winding" and h:
+        csum = np.cumsum(-sign.astype(np.int64))
+        level = csum - np.repeat(np.concatenate([[0], csum])[offsets[:-1]], counts)
+        overlap = int(np.unique(ray[level > 1]).size)
     local = np.arange(h) - np.repeat(offsets[:-1], counts)
     before = np.zeros(h, dtype=bool)
     if h > 1:
@@ -239,7 +248,7 @@ def inside_intervals(ray: np.ndarray, t: np.ndarray, sign: np.ndarray, offsets: 
     e_idx = trans[np.flatnonzero(paired) + 1]
     a, b = t[s_idx], t[e_idx]
     keep = (b - a) > min_length
-    return Intervals(ray[s_idx][keep], a[keep], b[keep], unmatched, dropped, merged_rays)
+    return Intervals(ray[s_idx][keep], a[keep], b[keep], unmatched, dropped, merged_rays, overlap)
 
 
 # ---------------------------------------------------------------- refinement on the exact surface
@@ -416,7 +425,8 @@ def cast_intervals(model, caster, mesh, grid: RayGrid, inside_rule: str, refine:
                           merge_tol=max(caster.dedupe_length, 1e-12 * caster.diagonal))
     stats = {"rays": int(len(grid.origins)), "rays_hit": int(np.count_nonzero(np.diff(hits.offsets))),
              "hits": int(len(hits)), "intervals": int(len(iv.a)), "unmatched_rays": iv.unmatched_rays,
-             "dropped_intervals": iv.dropped, "merged_rays": iv.merged_rays, "refined_hits": n_refined}
+             "dropped_intervals": iv.dropped, "merged_rays": iv.merged_rays, "overlap_rays": iv.overlap_rays,
+             "refined_hits": n_refined}
     return iv, stats
 
 
@@ -433,6 +443,7 @@ class RaycastQuadrature(QuadratureRule):
                       default="gauss_legendre", choices=("gauss_legendre", "midpoint")),
         "axis": Param("string", "ray direction; auto: the longest extent of the bounding box",
                       default="auto", choices=("auto", "x", "y", "z")),
+        "moment_fit": moment_fit_param(),
         **RAY_INSIDE_PARAMS,
     }
 
@@ -460,7 +471,8 @@ class RaycastQuadrature(QuadratureRule):
         if len(vol) == 0:
             raise empty_quadrature_error("raycast", f"{stats['rays']} rays, {stats['hits']} hits, "
                                          f"{stats['unmatched_rays']} unmatched")
-        report = {"type": self.type, "axis": "xyz"[axis], "grid": list(shape), "rule": cfg["rule"],
+        vol, fit_info = apply_moment_fit(cfg["moment_fit"], pts, vol, model, stats)
+        report = {"type": self.type, "axis": "xyz"[axis], "grid": list(shape), "rule": cfg["rule"], **fit_info,
                   "points_per_interval": int(len(x)), "inside_rule": cfg["inside_rule"],
                   "refine": int(cfg["refine"]), "cell_area": grid.cell_area, **stats,
                   "points": int(len(vol)), "total_volume": float(vol.sum()),

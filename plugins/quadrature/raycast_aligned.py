@@ -35,7 +35,7 @@ from smem_core.errors import SmemError
 from smem_core.params import Param, fill_defaults
 from smem_core.stages.quadrature import QuadratureRule, VolumeQuadrature, empty_quadrature_error
 
-from .moments import fit_volumes
+from .moments import apply_moment_fit, moment_fit_param
 from .raycast import GRID_SCHEMA, RAY_INSIDE_PARAMS, RayGrid, cast_intervals, caster_for, choose_axis, interval_rule
 
 
@@ -152,10 +152,7 @@ class AlignedRaycastQuadrature(QuadratureRule):
         "axis": Param("string", "ray direction; auto: the axis along which the least surface runs parallel to "
                       "the rays (a cylinder is cast across, not along its axis), ties going to the longest "
                       "extent of the bounding box", default="auto", choices=("auto", "x", "y", "z")),
-        "moment_fit": Param("boolean", "correct the volumes (least change) so that volume, centroid and "
-                            "inertia are those of the solid bounded by the surface (divergence theorem); "
-                            "skipped, and reported, where the surface is open or overlaps itself",
-                            default=True),
+        "moment_fit": moment_fit_param(),
         **RAY_INSIDE_PARAMS,
     }
 
@@ -211,13 +208,7 @@ class AlignedRaycastQuadrature(QuadratureRule):
         pts[:, axis] += t
         if len(vol) == 0:
             raise empty_quadrature_error("raycast_aligned", f"{stats['rays']} rays, {stats['hits']} hits")
-        fit_info: dict = {"moment_fit": "off"}
-        if cfg["moment_fit"]:
-            if stats["unmatched_rays"]:
-                fit_info = {"moment_fit": "skipped", "reason": f"{stats['unmatched_rays']} rays do not close "
-                            "(an open model)"}
-            else:
-                vol, fit_info = fit_volumes(pts, vol, model)
+        vol, fit_info = apply_moment_fit(cfg["moment_fit"], pts, vol, model, stats)
         report = {"type": self.type, "axis": "xyz"[axis], "grid": list(shape), "cells": [int(e1.size - 1),
                   int(e2.size - 1)], "transverse_points": nt, "points_per_interval": int(len(x)),
                   "breakpoints": cfg["breakpoints"], "pieces": int(lo.size),

@@ -17,6 +17,7 @@ from smem_core.errors import SmemError
 from smem_core.params import Param, fill_defaults
 from smem_core.stages.quadrature import QuadratureRule, VolumeQuadrature, empty_quadrature_error
 
+from .moments import apply_moment_fit, moment_fit_param
 from .raycast import RAY_INSIDE_PARAMS, caster_for, cast_intervals, choose_axis, ray_grid
 
 GRID3_SCHEMA = {"type": "array", "items": {"type": "integer", "minimum": 1}, "minItems": 3, "maxItems": 3}
@@ -45,6 +46,7 @@ class VoxelQuadrature(QuadratureRule):
                       default=[16, 16, 16], schema=GRID3_SCHEMA),
         "axis": Param("string", "axis of the rays that decide inside; auto: the longest box extent",
                       default="auto", choices=("auto", "x", "y", "z")),
+        "moment_fit": moment_fit_param(),
         **RAY_INSIDE_PARAMS,
     }
 
@@ -73,7 +75,8 @@ class VoxelQuadrature(QuadratureRule):
         vol = np.full(len(pts), cell_volume)
         if len(vol) == 0:
             raise empty_quadrature_error("voxel", f"{stats['rays']} rays, {stats['hits']} hits")
-        report = {"type": self.type, "axis": "xyz"[axis], "grid": n, "inside_rule": cfg["inside_rule"],
+        vol, fit_info = apply_moment_fit(cfg["moment_fit"], pts, vol, model, stats)
+        report = {"type": self.type, "axis": "xyz"[axis], "grid": n, "inside_rule": cfg["inside_rule"], **fit_info,
                   "refine": int(cfg["refine"]), "cell_volume": cell_volume, **stats,
                   "points": int(len(vol)), "total_volume": float(vol.sum()),
                   "time_s": time.perf_counter() - t_start}

@@ -254,6 +254,15 @@ def cylinder(radius: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -
     return _diag_inertia(V, center, ixx, ixx, 0.5 * radius ** 2, "cylinder")
 
 
+def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -> ExactSolid:
+    """Hollow tube along z (radii a < b): ``V = pi (b^2 - a^2) h``, ``I_zz = V (a^2 + b^2) / 2``,
+    ``I_xx = V (3 (a^2 + b^2) + h^2) / 12``."""
+    a, b = inner, outer
+    V = math.pi * (b ** 2 - a ** 2) * height
+    ixx = (3.0 * (a ** 2 + b ** 2) + height ** 2) / 12.0
+    return _diag_inertia(V, center, ixx, ixx, 0.5 * (a ** 2 + b ** 2), "tube")
+
+
 def box(lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0)) -> ExactSolid:
     """Box with sides (a, b, c): ``V = a b c``, ``I_xx = V (b^2 + c^2) / 12`` etc."""
     lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
@@ -275,7 +284,7 @@ def slab_beam(length: float = 1.0, width: float = 0.1, height: float = 0.1, axis
     return ExactSolid("slab_beam", s.volume, s.centroid, s.inertia)
 
 
-_SOLIDS = {"sphere": sphere, "torus": torus, "cylinder": cylinder, "box": box, "slab_beam": slab_beam}
+_SOLIDS = {"sphere": sphere, "torus": torus, "cylinder": cylinder, "tube": tube, "box": box, "slab_beam": slab_beam}
 
 
 def exact_solid(geometry: dict) -> ExactSolid:
