@@ -126,6 +126,8 @@ def _cmd_info(args) -> int:
         scene = load_scene(path)
         model = scene.stage("geometry").model()
         info = _model_summary(model)
+        if model.refinement:
+            info["refinement"] = model.refinement
         info["scene"] = {
             "source": scene.source,
             "stages": {p: cfg["type"] for p, _slot, cfg in scene.selections()},
@@ -152,6 +154,10 @@ def _cmd_info(args) -> int:
         print(f"  degrees                {', '.join(f'{n} of {d}' for d, n in sorted(info['degrees'].items()))}")
     print(f"  control points         {info['control_points']}")
     print(f"  DOFs                   {info['dofs']}")
+    if info.get("refinement"):
+        b, a = info["refinement"]["before"], info["refinement"]["after"]
+        print(f"  refinement             {b['parts']} parts, {b['dofs']} DOFs before geometry.refine; "
+              f"{a['parts']} parts, {a['dofs']} DOFs after")
     from .geometry import unit_label
 
     unit = info["length_unit"]

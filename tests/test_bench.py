@@ -149,7 +149,8 @@ TINY = {
     "description": "volumes of a box and a sphere on coarse ray grids",
     "scene": {"geometry": {"type": "box", "lower": [0, 0, 0], "upper": [1.0, 0.5, 0.25]},
               "tessellation": {"resolution": 4},
-              "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 2}},
+              # the raw rule (what these tests measure), not its moment-fitted volumes
+              "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 2, "moment_fit": False}},
     "measures": ["volume", "centroid", "inertia"],
     "error": "volume",
     "time": "seconds.quadrature",

@@ -104,7 +104,7 @@ def test_aligned_quadrature_without_alignment_is_the_raycast_rule_and_integrates
     from smem_plugins.quadrature.raycast import RaycastQuadrature
 
     model = sphere(1.0)
-    plain = RaycastQuadrature(grid=[6, 5], points_per_interval=3, axis="x").build(model)
+    plain = RaycastQuadrature(grid=[6, 5], points_per_interval=3, axis="x", moment_fit=False).build(model)
     same = AlignedRaycastQuadrature(grid=[6, 5], points_per_interval=3, transverse_points=1, breakpoints="none", axis="x",
                                     align_cells=False, moment_fit=False).build(model)
     np.testing.assert_allclose(same.points, plain.points, atol=1e-14)

@@ -215,7 +215,7 @@ def test_generators_reject_bad_input(call, text):
 
 
 def test_generator_sources_declare_every_argument():
-    expected = {"sphere": gen.sphere, "torus": gen.torus, "cylinder": gen.cylinder, "box": gen.box,
+    expected = {"sphere": gen.sphere, "torus": gen.torus, "cylinder": gen.cylinder, "tube": gen.tube, "box": gen.box,
                 "slab_beam": gen.slab_beam}
     assert [c.type for c in gen.GENERATOR_SOURCES] == list(expected)
     for cls in gen.GENERATOR_SOURCES:
@@ -233,5 +233,5 @@ def test_generator_sources_declare_every_argument():
         default = fn()
         assert isinstance(model, Model) and len(model.parts) == len(default.parts)
         assert np.array_equal(model.control_points(), default.control_points())
-    m = gen.GENERATOR_SOURCES[4].from_config({"slabs": 3, "degree": 2}).load()
+    m = gen.GENERATOR_SOURCES[5].from_config({"slabs": 3, "degree": 2}).load()
     assert len(m.parts) == 14 and m.parts[0].degrees == (2, 2)

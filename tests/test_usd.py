@@ -26,7 +26,7 @@ def scene(**over):
         "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
         # the writers' tests: a small, cheap formulation (the paper's) on a coarse ray grid
         "kinematics": {"formulation": "paper"},
-        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
+        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6, "moment_fit": False},
         "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "density": 1000.0}],
         "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
         "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}],

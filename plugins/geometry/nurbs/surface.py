@@ -518,14 +518,17 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         fixed = ~box.periodic & (((xa <= box.lo) & (g > 0)) | ((xa >= box.hi) & (g < 0)))
         # the Hessian where it is positive definite on the free parameters (a point held on a bound by the
         # gradient needs the 1 x 1 block only: Gauss-Newton there converges linearly, in up to 100 steps)
-        pd = np.where(fixed[:, 1] & ~fixed[:, 0], H[0] > 0,
-                      np.where(fixed[:, 0] & ~fixed[:, 1], H[2] > 0,
-                               (H[0] > 0) & (H[0] * H[2] - H[1] ** 2 > 1e-12 * (H[0] ** 2 + H[2] ** 2))))
+        # (not at a degenerate point, a pole, where the free parameter does not move the point: there the escape
+        # below must get its chance)
+        full_pd = (H[0] > 0) & (H[0] * H[2] - H[1] ** 2 > 1e-12 * (H[0] ** 2 + H[2] ** 2))
+        degenerate = _degenerate(np.cross(Su, Sv), Su, Sv)
+        pd = np.where(degenerate, full_pd,
+                      np.where(fixed[:, 1] & ~fixed[:, 0], H[0] > 0,
+                               np.where(fixed[:, 0] & ~fixed[:, 1], H[2] > 0, full_pd)))
         Auu, Auv, Avv = (np.where(pd, h, gn) for h, gn in zip(H, G))
         mu = 1e-12 * (Auu + Avv) + 1e-300
         Auu, Avv = Auu + mu, Avv + mu
         step = limit(_newton_direction(g, Auu, Auv, Avv, fixed))
-        degenerate = _degenerate(np.cross(Su, Sv), Su, Sv)
         # converged: the Newton step is below what the parameters resolve
         tiny = ((np.abs(step) / box.width).max(axis=1) <= 1e-13) & ~degenerate
         x[active[tiny]] = box.project(xa[tiny] + step[tiny])
@@ -545,12 +548,6 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         moved = np.abs(box.diff(newx, xa)) / box.width
         x[active[~tiny]] = newx[~tiny]
         done = tiny | ~ok | (moved.max(axis=1) <= 1e-13)
-        # on a collapsed edge (a pole) the parameter along the edge does not move the point: once a step no
-        # longer lowers f beyond its rounding, the point is found whatever that parameter does
-        pole = degenerate & ok & ~done
-        if np.any(pole):
-            pole[pole] = f[pole] - fval(newx[pole], Xa[pole]) <= noise[pole]
-            done |= pole
         active = active[~done]
     return x
 
