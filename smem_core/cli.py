@@ -123,8 +123,12 @@ def _cmd_info(args) -> int:
     if is_scene:
         from .scene import load_scene
 
+        from . import preflight
+
         scene = load_scene(path)
-        model = scene.stage("geometry").model()
+        with scene.naming_errors():
+            preflight.check_scene(scene)  # a generator's parts, before the model is built
+            model = scene.stage("geometry").model()
         info = _model_summary(model)
         info["scene"] = {
             "source": scene.source,
@@ -392,6 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", help="summarise a scene or a model file (.igs/.iges/.3dm/.json/mesh)")
     p.add_argument("path", help="scene or model file")
+    p.add_argument("--force", action="store_true",
+                   help="run even when preflight estimates the grids, parts or memory as too large")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-preprocess", action="store_true",
                    help="for a scene: report the model only, without quadrature, weights and fits")
@@ -403,6 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last complete frame")
     p.add_argument("--overwrite", action="store_true", help="replace a previous run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="run even when preflight estimates the grids, parts or memory as too large")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("cache", help="list or clear the preprocessing cache ($SMEM_CACHE_DIR; size limit "
@@ -453,8 +461,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from . import preflight
+
     try:
-        return args.func(args)
+        with preflight.forced(bool(getattr(args, "force", False))):
+            return args.func(args)
     except SmemError as exc:
         if args.debug:
             raise

@@ -287,25 +287,34 @@ def build_from_parts(
 
 def build(scene) -> KinematicModel:
     """Preprocess a scene (a :class:`~smem_core.scene.Scene`, a scene dict or a scene file path)."""
+    from . import preflight
     from .scene import load_scene
 
     sc = load_scene(scene)
-    return build_scene_model(sc, sc.stage("geometry").model())
+    with sc.naming_errors():
+        preflight.check_scene(sc)  # a generator's or refinement's parts, before the model is built
+        model = sc.stage("geometry").model()
+    return build_scene_model(sc, model)
 
 
 def build_scene_model(sc, model: Model) -> KinematicModel:
-    """Preprocess an already loaded scene and its already loaded model."""
+    """Preprocess an already loaded scene and its already loaded model (after :mod:`~smem_core.preflight`
+    has estimated its rays, points, triangles and memory: refused when too large, unless forced)."""
+    from . import preflight
+
     data = sc.data
     kin = data["kinematics"]
-    return build_from_parts(
-        model,
-        order=int(kin["order"]),
-        samples_rule=kin["samples"]["rule"],
-        samples_extra=int(kin["samples"]["extra"]),
-        weighting=sc.stage("kinematics.weights"),
-        origins=sc.stage("kinematics.origins"),
-        quadrature=sc.stage("quadrature"),
-        weight_gradients=bool(kin["weight_gradients"]),
-        tessellation_resolution=int(data["tessellation"]["resolution"]),
-        fit=kin["fit"],
-    )
+    with sc.naming_errors():
+        preflight.check_model(sc, model)
+        return build_from_parts(
+            model,
+            order=int(kin["order"]),
+            samples_rule=kin["samples"]["rule"],
+            samples_extra=int(kin["samples"]["extra"]),
+            weighting=sc.stage("kinematics.weights"),
+            origins=sc.stage("kinematics.origins"),
+            quadrature=sc.stage("quadrature"),
+            weight_gradients=bool(kin["weight_gradients"]),
+            tessellation_resolution=int(data["tessellation"]["resolution"]),
+            fit=kin["fit"],
+        )

@@ -11,16 +11,16 @@ from __future__ import annotations
 import copy
 import json
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
 import jsonschema
 
-from .errors import SceneError
+from .errors import SceneError, SmemError
 from .params import Param, fill_defaults
 from .registry import Registry
-from .formulations import apply_formulation
 from .formulations import apply_formulation
 from .scene_spec import SECTIONS, SLOTS, Slot, section_keys
 from .stages import Stage
@@ -147,6 +147,19 @@ class Scene:
             if not cls.available:
                 out.append((path, cls))
         return out
+
+    @contextmanager
+    def naming_errors(self) -> Iterator[None]:
+        """Within this block every :class:`SmemError` (a stage's: pins, materials, loads, generators, preflight)
+        names the scene file: ``scene.json: $.loads[0]: ...``. The error keeps its class; one that already
+        names the file is left as it is."""
+        try:
+            yield
+        except SmemError as exc:
+            text = str(exc)
+            if self.source != "<dict>" and not text.startswith(f"{self.source}:"):
+                exc.args = (f"{self.source}: {text}",)
+            raise
 
     def get(self, dotted: str, default: Any = None) -> Any:
         """A value by dotted path, e.g. ``scene.get("kinematics.order")``."""

@@ -202,12 +202,13 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
         disc = pre.disc
     disc = disc.with_unit(LENGTH_UNITS[sc.get("length_unit", "m")])
     coupling = sc.get("coupling") or {}
-    system = MechanicalSystem.build(
-        disc, sc.stages("materials"), sc.stages("loads"), sc.stages("boundary_conditions"),
-        kappa=float(coupling.get("kappa", 1.0)), kappa_mass=float(coupling.get("kappa_mass", 0.1)),
-        length=coupling.get("length"), error=coupling.get("error", "blend"),
-        kappa_held=float(coupling.get("kappa_held", 1e4)),
-    )
+    with sc.naming_errors():  # a pin's, material's or load's error names the scene file
+        system = MechanicalSystem.build(
+            disc, sc.stages("materials"), sc.stages("loads"), sc.stages("boundary_conditions"),
+            kappa=float(coupling.get("kappa", 1.0)), kappa_mass=float(coupling.get("kappa_mass", 0.1)),
+            length=coupling.get("length"), error=coupling.get("error", "blend"),
+            kappa_held=float(coupling.get("kappa_held", 1e4)),
+        )
     return system, pre
 
 

@@ -30,14 +30,14 @@ _HALF_KNOTS = np.array([0, 0, 0, 0.5, 0.5, 1, 1, 1])
 def _positive(value: float, what: str, part: str) -> float:
     value = float(value)
     if not np.isfinite(value) or value <= 0:
-        raise GeometryError(f"{what} must be a finite number > 0, got {value!r}", part=part)
+        raise GeometryError(f"{what} must be a finite number > 0, got {value!r}", source=f"{part} generator")
     return value
 
 
 def _center(center, part: str) -> np.ndarray:
     c = np.asarray(center, dtype=float).reshape(-1)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
-        raise GeometryError(f"center must be three finite numbers, got {center!r}", part=part)
+        raise GeometryError(f"center must be three finite numbers, got {center!r}", source=f"{part} generator")
     return c
 
 
@@ -70,7 +70,7 @@ def torus(major: float = 1.0, minor: float = 0.25, center=(0.0, 0.0, 0.0)) -> Mo
     a = _positive(minor, "minor radius", "torus")
     if not a < R:
         raise GeometryError(f"minor radius must be < major radius (a ring torus), got minor={a}, major={R}",
-                            part="torus")
+                            source="torus generator")
     c = _center(center, "torus")
     # tube circle clockwise in (r, z): (R + a cos t, -a sin t)
     tube = _CIRCLE * np.array([1.0, -1.0])
@@ -111,7 +111,7 @@ def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.
     a = _positive(inner, "inner radius", "tube")
     b = _positive(outer, "outer radius", "tube")
     if not a < b:
-        raise GeometryError(f"inner radius must be < outer radius, got inner={a}, outer={b}", part="tube")
+        raise GeometryError(f"inner radius must be < outer radius, got inner={a}, outer={b}", source="tube generator")
     h = _positive(height, "height", "tube")
     c = _center(center, "tube")
     w = np.ones(3)
@@ -179,16 +179,16 @@ def _corners(lower, upper, part: str) -> tuple[np.ndarray, np.ndarray]:
     lo = np.asarray(lower, dtype=float).reshape(-1)
     hi = np.asarray(upper, dtype=float).reshape(-1)
     if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise GeometryError(f"lower and upper must be three finite numbers each, got {lower!r}, {upper!r}", part=part)
+        raise GeometryError(f"lower and upper must be three finite numbers each, got {lower!r}, {upper!r}", source=f"{part} generator")
     if np.any(hi <= lo):
         raise GeometryError(f"upper must exceed lower in every coordinate, got lower={lo.tolist()}, "
-                            f"upper={hi.tolist()}", part=part)
+                            f"upper={hi.tolist()}", source=f"{part} generator")
     return lo, hi
 
 
 def _count(value, what: str, part: str, minimum: int = 1) -> int:
     if int(value) != value or int(value) < minimum:
-        raise GeometryError(f"{what} must be an integer >= {minimum}, got {value!r}", part=part)
+        raise GeometryError(f"{what} must be an integer >= {minimum}, got {value!r}", source=f"{part} generator")
     return int(value)
 
 
@@ -223,7 +223,7 @@ def slab_beam(length: float = 1.0, width: float = 0.1, height: float = 0.1, slab
     n = _count(slabs, "slabs", "slab_beam")
     p = _count(degree, "degree", "slab_beam")
     if axis not in _AXES:
-        raise GeometryError(f"axis must be one of 'x', 'y', 'z', got {axis!r}", part="slab_beam")
+        raise GeometryError(f"axis must be one of 'x', 'y', 'z', got {axis!r}", source="slab_beam generator")
     # build along x, then permute coordinates cyclically (a rotation: orientation kept)
     lo = np.array([0.0, -0.5 * w, -0.5 * h])
     hi = np.array([L, 0.5 * w, 0.5 * h])
@@ -249,6 +249,22 @@ def _permute(points: np.ndarray, perm: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ stages
+def _at_geometry(load):
+    """A generator's error gets the JSON path of its scene object (``$.geometry: box generator: ...``)."""
+    import functools
+
+    @functools.wraps(load)
+    def wrapper(self):
+        try:
+            return load(self)
+        except GeometryError as exc:
+            if not str(exc).startswith("$."):
+                exc.args = (f"$.geometry: {exc}",)
+            raise
+
+    return wrapper
+
+
 _LEN = "m"
 _CENTER = Param("vector3", "centre of the solid", default=[0.0, 0.0, 0.0], unit=_LEN)
 
@@ -262,6 +278,7 @@ class SphereSource(GeometrySource):
         "center": _CENTER,
     }
 
+    @_at_geometry
     def load(self) -> Model:
         return sphere(self.config["radius"], self.config["center"])
 
@@ -278,6 +295,7 @@ class TorusSource(GeometrySource):
         "center": _CENTER,
     }
 
+    @_at_geometry
     def load(self) -> Model:
         return torus(self.config["major"], self.config["minor"], self.config["center"])
 
@@ -292,6 +310,7 @@ class CylinderSource(GeometrySource):
         "center": _CENTER,
     }
 
+    @_at_geometry
     def load(self) -> Model:
         return cylinder(self.config["radius"], self.config["height"], self.config["center"])
 
@@ -307,6 +326,7 @@ class TubeSource(GeometrySource):
         "center": _CENTER,
     }
 
+    @_at_geometry
     def load(self) -> Model:
         c = self.config
         return tube(c["inner"], c["outer"], c["height"], c["center"])
@@ -325,9 +345,17 @@ class BoxSource(GeometrySource):
                         minimum=1),
     }
 
+    @_at_geometry
     def load(self) -> Model:
         c = self.config
         return box(c["lower"], c["upper"], c["divisions"], c["degree"])
+
+    def estimate(self) -> list:
+        """The parts it will make (6 divisions^2), for :mod:`smem_core.preflight`."""
+        from smem_core.preflight import parts_estimate
+
+        return [parts_estimate(6 * float(self.config["divisions"]) ** 2, "$.geometry.divisions",
+                               "lower geometry.divisions")]
 
 
 class SlabBeamSource(GeometrySource):
@@ -346,9 +374,16 @@ class SlabBeamSource(GeometrySource):
         "axis": Param("string", "beam axis", default="x", choices=("x", "y", "z")),
     }
 
+    @_at_geometry
     def load(self) -> Model:
         c = self.config
         return slab_beam(c["length"], c["width"], c["height"], c["slabs"], c["degree"], c["axis"])
+
+    def estimate(self) -> list:
+        """The parts it will make (4 slabs + 2), for :mod:`smem_core.preflight`."""
+        from smem_core.preflight import parts_estimate
+
+        return [parts_estimate(4 * float(self.config["slabs"]) + 2, "$.geometry.slabs", "lower geometry.slabs")]
 
 
 GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, TubeSource, BoxSource, SlabBeamSource)

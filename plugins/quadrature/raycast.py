@@ -447,6 +447,16 @@ class RaycastQuadrature(QuadratureRule):
         **RAY_INSIDE_PARAMS,
     }
 
+    def estimate(self, model) -> list:
+        """Rays (grid n1 x n2) and quadrature points (rays x points_per_interval, one interval a ray)."""
+        from smem_core.preflight import ray_estimates
+
+        cfg = fill_defaults(self.params, self.config)
+        rays = float(np.prod([float(n) for n in cfg["grid"]]))
+        return ray_estimates(rays, rays * int(cfg["points_per_interval"]), "$.quadrature.grid",
+                             "lower quadrature.grid", "$.quadrature.points_per_interval",
+                             "lower quadrature.points_per_interval or the grid")
+
     def build(self, model, caster=None, **context) -> VolumeQuadrature:
         cfg = fill_defaults(self.params, self.config)
         t_start = time.perf_counter()

@@ -156,6 +156,18 @@ class AlignedRaycastQuadrature(QuadratureRule):
         **RAY_INSIDE_PARAMS,
     }
 
+    def estimate(self, model) -> list:
+        """At least: rays n1 x n2 x transverse_points^2, quadrature points rays x points_per_interval (aligned
+        cells and breakpoints only add to both)."""
+        from smem_core.preflight import ray_estimates
+
+        cfg = fill_defaults(self.params, self.config)
+        rays = float(np.prod([float(n) for n in cfg["grid"]])) * float(cfg["transverse_points"]) ** 2
+        return ray_estimates(rays, rays * int(cfg["points_per_interval"]), "$.quadrature.grid",
+                             "lower quadrature.grid or quadrature.transverse_points",
+                             "$.quadrature.points_per_interval",
+                             "lower quadrature.points_per_interval, the grid or transverse_points")
+
     def build(self, model, caster=None, **context) -> VolumeQuadrature:
         cfg = fill_defaults(self.params, self.config)
         t_start = time.perf_counter()

@@ -50,6 +50,16 @@ class VoxelQuadrature(QuadratureRule):
         **RAY_INSIDE_PARAMS,
     }
 
+    def estimate(self, model) -> list:
+        """Rays (the cells across the ray axis) and at most nx ny nz quadrature points."""
+        from smem_core.preflight import ray_estimates
+
+        cfg = fill_defaults(self.params, self.config)
+        n = [float(v) for v in cfg["grid"]]
+        axis = choose_axis(np.asarray(model.bounding_box(), dtype=float), cfg["axis"])
+        cells = float(np.prod(n))
+        return ray_estimates(cells / n[axis], cells, "$.quadrature.grid", "lower quadrature.grid")
+
     def build(self, model, caster=None, **context) -> VolumeQuadrature:
         cfg = fill_defaults(self.params, self.config)
         t_start = time.perf_counter()

@@ -85,3 +85,10 @@ class QuadratureRule(Stage):
         part); when omitted the rule tessellates the model itself. ``context``
         may carry ``mesh`` (the SceneMesh the caster was built from).
         """
+
+    def estimate(self, model: "Model") -> list:
+        """What :meth:`build` will take for ``model``, before it runs: a list of
+        :class:`~smem_core.preflight.SizeEstimate` (rays, quadrature points), checked by
+        :mod:`smem_core.preflight`. The default knows nothing (an empty list); rules whose grids can be
+        made large should say."""
+        return []
