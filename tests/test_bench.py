@@ -345,3 +345,28 @@ def test_smem_bench_command(tmp_path, capsys):
     assert printed["configurations"] == 2 and printed["failed"] == 0
     assert (out / "results.json").exists() and (out / "results.csv").exists() and (out / "results.md").exists()
     assert main(["bench", str(tmp_path / "nope.json")]) == 2
+
+
+@pytest.mark.parametrize("bad", ["../../..", "../escape", "/tmp/elsewhere", "a/b", "a\\b", "..", ".", ".hidden",
+                                 "-rf", "x" * 121])
+def test_a_suite_name_cannot_put_results_outside_out(tmp_path, capsys, bad):
+    from smem_core.cli import main
+
+    work = tmp_path / "work"
+    work.mkdir()
+    suite = work / "suite.json"
+    suite.write_text(json.dumps({"name": bad, "measures": ["volume"], "scene": {"geometry": {"type": "sphere"}}}))
+    with pytest.raises(SmemError, match=r"\$\.name: .* cannot name a results folder"):
+        load_suite(suite)
+    other = work / "other.json"
+    other.write_text(json.dumps({"name": "fine", "measures": ["volume"], "scene": {"geometry": {"type": "sphere"}}}))
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert main(["bench", str(suite), str(other), "--out", str(work / "out"), "--quiet", "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert f"{suite}: $.name:" in err and "Traceback" not in err, err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing written anywhere
+
+
+@pytest.mark.parametrize("good", ["cantilever_accuracy", "fem-convergence", "scaling v2.1", "A1"])
+def test_plain_suite_names_are_accepted(good):
+    assert load_suite({"name": good, "measures": ["volume"]}).name == good

@@ -40,6 +40,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +195,7 @@ def load_suite(source: str | Path | dict) -> Suite:
     if errors:
         lines = [f"{name}: $.{'.'.join(str(x) for x in e.absolute_path)}: {e.message}" for e in errors]
         raise SmemError("\n".join(lines))
+    _check_name(data["name"], name)
     filled = {**copy.deepcopy(DEFAULTS), **data}
     scene = filled.get("scene")
     scene_dir = base
@@ -210,6 +212,18 @@ def load_suite(source: str | Path | dict) -> Suite:
     suite = Suite(data=filled, source=name, scene=scene, scene_dir=scene_dir)
     suite.points = expand(filled["sweep"]) if filled["sweep"] else [{}]
     return suite
+
+
+#: a suite name is one folder name under --out: letters, digits, _ - . and spaces, no separator, not . or ..
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_. -]{0,119}")
+
+
+def _check_name(value: str, source: str) -> None:
+    """Refuse a suite ``name`` that would put its results anywhere but one folder under --out."""
+    if not _NAME.fullmatch(value) or value.endswith((".", " ")):
+        raise SmemError(f"{source}: $.name: {value!r} cannot name a results folder: the name of a suite is one "
+                        "folder name under --out (letters, digits, '_', '-', '.' and spaces, at most 120, not "
+                        "starting with '.' or '-'); no '/', '\\', '..' or absolute path")
 
 
 def is_stress_suite(data) -> bool:
