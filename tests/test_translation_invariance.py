@@ -24,6 +24,7 @@ QUAD = {"type": "raycast", "grid": [4, 4], "points_per_interval": 6}
 FORMULATIONS = {
     "paper": ({}, {"error": "blend"}),
     "convergent": ({"fit": "shared_local", "origins": {"type": "grouped"}, "weights": SMOOTH}, {"error": "own"}),
+    "default": ({}, {}),  # the scene default (kinematics.formulation "convergent"): 1.5e-11 at 1 km measured
 }
 
 
