@@ -31,7 +31,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("stages", ("smem_core.stages",)),
     ("registry", ("smem_core.registry", "smem_core.plugin_host", "smem_core.scene_spec", "smem_core.scene",
                   "smem_core.scene_docs")),
-    ("pipeline", ("smem_core.pipeline",)),
+    ("pipeline", ("smem_core.pipeline", "smem_core.preflight")),
     ("simulation", ("smem_core.simulation", "smem_core.testing", "smem_core.cache")),
     ("bench", ("smem_core.bench", "smem_core.batch")),
     ("entry", ("smem_core.cli", "smem")),

@@ -127,6 +127,52 @@ def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.
     return Model(parts=parts, source="generator:tube")
 
 
+def _renamed(part: NurbsSurface, name: str) -> NurbsSurface:
+    return NurbsSurface(part.degrees, part.knots, part.grid, part.weights, name)
+
+
+def _frame(direction: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation taking +z to the unit vector ``direction``."""
+    z = np.array([0.0, 0.0, 1.0])
+    d = direction / np.linalg.norm(direction)
+    v, c = np.cross(z, d), float(z @ d)
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    V = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + V + V @ V * ((1.0 - c) / s ** 2)
+
+
+def creature(legs: int = 6, body_radius: float = 0.3, leg_radius: float = 0.06, leg_length: float = 0.8,
+             segments: int = 6, body_pieces: int = 4, droop: float = 0.5) -> Model:
+    """A body with legs, as an artist might block one out: a sphere split into ``body_pieces`` x
+    ``body_pieces`` patches and ``legs`` closed cylinders (each ``segments`` lateral patches and two caps)
+    radiating from it, tilted down by ``droop`` (the z component of the leg direction before normalising),
+    each starting inside the body (overlapping it, not joined). Parts are named ``body[i,j]`` and
+    ``leg<k>:lateral[i,0]`` / ``leg<k>:cap_top`` / ``leg<k>:cap_bottom``.
+    """
+    from smem_core.refinement import refine_model
+
+    n_legs = _count(legs, "legs", "creature", minimum=0)
+    rb = _positive(body_radius, "body radius", "creature")
+    rl = _positive(leg_radius, "leg radius", "creature")
+    ll = _positive(leg_length, "leg length", "creature")
+    seg = _count(segments, "segments", "creature")
+    pieces = _count(body_pieces, "body pieces", "creature")
+    if not rl < rb:
+        raise GeometryError(f"leg radius must be < body radius, got {rl} and {rb}", part="creature")
+    body, _ = refine_model(sphere(rb), {"u": pieces, "v": pieces})
+    parts = [_renamed(p, p.name.replace("sphere", "body")) for p in body.parts]
+    for k in range(n_legs):
+        a = 2.0 * np.pi * k / max(n_legs, 1)
+        d = np.array([np.cos(a), np.sin(a), -float(droop)])
+        d /= np.linalg.norm(d)
+        leg, _ = refine_model(cylinder(rl, ll), {"u": seg, "parts": ["lateral"]})
+        placed = leg.transformed(_frame(d), d * (0.8 * rb + 0.5 * ll))
+        parts += [_renamed(p, f"leg{k}:{p.name}") for p in placed.parts]
+    return Model(parts=parts, source="generator:creature")
+
+
 def flat_patch(origin, edge_u, edge_v, degree: int = 1, name: str = "") -> NurbsSurface:
     """The parallelogram ``origin + s edge_u + t edge_v``, s, t in [0, 1], as a flat B-spline patch.
 
@@ -332,6 +378,30 @@ class TubeSource(GeometrySource):
         return tube(c["inner"], c["outer"], c["height"], c["center"])
 
 
+class CreatureSource(GeometrySource):
+    """A body with legs: a split sphere and closed cylinders radiating from it, overlapping, not joined."""
+
+    type = "creature"
+    params = {
+        "legs": Param("integer", "number of legs", default=6, minimum=0, maximum=64),
+        "body_radius": Param("number", "radius of the body sphere", default=0.3, unit=_LEN, exclusive_minimum=0),
+        "leg_radius": Param("number", "radius of each leg (below the body radius)", default=0.06, unit=_LEN,
+                            exclusive_minimum=0),
+        "leg_length": Param("number", "length of each leg", default=0.8, unit=_LEN, exclusive_minimum=0),
+        "segments": Param("integer", "lateral patches per leg along its length", default=6, minimum=1,
+                          maximum=256),
+        "body_pieces": Param("integer", "the body sphere is split into body_pieces x body_pieces patches",
+                             default=4, minimum=1, maximum=64),
+        "droop": Param("number", "downward tilt of the legs (z of their direction before normalising)",
+                       default=0.5),
+    }
+
+    def load(self) -> Model:
+        c = self.config
+        return creature(c["legs"], c["body_radius"], c["leg_radius"], c["leg_length"], c["segments"],
+                        c["body_pieces"], c["droop"])
+
+
 class BoxSource(GeometrySource):
     """An axis-aligned box made of separate flat NURBS patches."""
 
@@ -386,4 +456,5 @@ class SlabBeamSource(GeometrySource):
         return [parts_estimate(4 * float(self.config["slabs"]) + 2, "$.geometry.slabs", "lower geometry.slabs")]
 
 
-GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, TubeSource, BoxSource, SlabBeamSource)
+GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, TubeSource, BoxSource, SlabBeamSource,
+                     CreatureSource)
