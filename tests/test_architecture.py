@@ -28,10 +28,10 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("kinematics", ("smem_core.kinematics",)),
     ("energies", ("smem_core.energies",)),
     ("dynamics", ("smem_core.dynamics", "smem_core.monitor")),
-    ("stages", ("smem_core.stages",)),
+    ("stages", ("smem_core.stages", "smem_core.preflight")),
     ("registry", ("smem_core.registry", "smem_core.plugin_host", "smem_core.scene_spec", "smem_core.scene",
                   "smem_core.scene_docs")),
-    ("pipeline", ("smem_core.pipeline", "smem_core.preflight")),
+    ("pipeline", ("smem_core.pipeline",)),
     ("simulation", ("smem_core.simulation", "smem_core.testing", "smem_core.cache")),
     ("bench", ("smem_core.bench", "smem_core.batch")),
     ("entry", ("smem_core.cli", "smem")),
@@ -57,6 +57,8 @@ KNOWN_PLUGIN_IMPORTS: dict[tuple[str, str], str] = {
 KNOWN_UPWARD_IMPORTS: dict[tuple[str, str], str] = {
     ("smem_core.dynamics.system", "smem_core.stages.loads"):
         "LoadContext, the argument of Load.force, is defined beside the Load interface instead of in dynamics",
+    ("smem_core.preflight", "smem_core.scene"):
+        "only under TYPE_CHECKING: the estimates are annotated with the Scene they read",
     ("smem_core.stages.writer", "smem_core.scene"):
         "only under TYPE_CHECKING: Writer.open is annotated with the Scene it receives",
     ("smem_plugins.geometry.model_io", "smem_core.plugin_host"):
