@@ -201,3 +201,42 @@ def test_the_camera_looks_across_the_motion():
     for x in (rest, moved):
         s, _ = cam.project(x)
         assert (s >= cam.lo).all() and (s <= cam.hi).all()
+
+
+def test_trim_loops_are_written_as_order_2_trim_curves_that_read_back_as_the_loops():
+    from pxr import Usd, UsdGeom, Vt
+
+    from smem_plugins.writers.usd import _write_trims
+
+    outer = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]])
+    th = np.linspace(0.0, 2 * np.pi, 9)
+    hole = np.c_[0.5 + 0.2 * np.cos(th), 0.5 - 0.2 * np.sin(th)]  # clockwise
+    hole[-1] = hole[0]
+    stage = Usd.Stage.CreateInMemory()
+    patch = UsdGeom.NurbsPatch.Define(stage, "/p")
+    _write_trims(patch, [outer, hole], Vt)
+    assert list(patch.GetTrimCurveCountsAttr().Get()) == [1, 1]
+    assert list(patch.GetTrimCurveOrdersAttr().Get()) == [2, 2]
+    counts = list(patch.GetTrimCurveVertexCountsAttr().Get())
+    assert counts == [5, 9]
+    pts = np.array(patch.GetTrimCurvePointsAttr().Get())
+    np.testing.assert_allclose(pts[:, 2], 1.0)
+    np.testing.assert_allclose(pts[:5, :2], outer)
+    np.testing.assert_allclose(pts[5:, :2], hole)
+    knots = np.array(patch.GetTrimCurveKnotsAttr().Get())
+    assert knots.size == sum(n + 2 for n in counts)  # order 2: vertices + order knots per curve
+    # a degree-1 curve through its vertices: the knot vector is clamped and covers the range
+    np.testing.assert_allclose(knots[:7], [0, 0, 1, 2, 3, 4, 4])
+    assert [tuple(r) for r in patch.GetTrimCurveRangesAttr().Get()] == [(0.0, 4.0), (0.0, 8.0)]
+
+
+def test_a_200_frame_run_holds_201_time_samples_per_body(tmp_path):
+    out = tmp_path / "run"
+    res = simulate(scene(steps=200, steps_per_frame=1, output=[{"type": "usd"}]), out, log=None)
+    assert res.status == "finished" and res.frames == 201
+    stage = Usd.Stage.Open(str(usd_path(out)))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/small_box/body_0/mesh"))
+    samples = mesh.GetPointsAttr().GetTimeSamples()
+    assert len(samples) == 201 and samples[0] == 0.0 and samples[-1] == 200.0
+    patches = [UsdGeom.NurbsPatch(p) for p in stage.Traverse() if p.IsA(UsdGeom.NurbsPatch)]
+    assert patches and all(len(p.GetPointsAttr().GetTimeSamples()) == 201 for p in patches)

@@ -170,6 +170,8 @@ class UsdWriter(Writer):
             patch.CreatePointWeightsAttr(Vt.DoubleArray.FromNumpy(np.asarray(p.weights, dtype=float).T.reshape(-1)))
             patch.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
             patch.GetPrim().SetCustomDataByKey("smem:part", p.name)
+            if getattr(p, "loops", None):
+                _write_trims(patch, p.loops, Vt)
             patches.append((i, (nu, nv), patch.CreatePointsAttr(), patch.CreateExtentAttr()))
 
         codes = []
@@ -201,3 +203,28 @@ class UsdWriter(Writer):
 def _extent(Vt, x: np.ndarray):
     """(2, 3) bounding box of points ``x`` as a USD extent."""
     return Vt.Vec3fArray.FromNumpy(np.stack([x.min(axis=0), x.max(axis=0)]).astype(np.float32))
+
+
+def _write_trims(patch, loops, Vt) -> None:
+    """A trimmed part's loops as UsdGeomNurbsPatch trim curves: one curve per loop, each its closed (n + 1, 2)
+    parameter-space polyline as a degree-1 (order 2) B-spline with homogeneous points (u, v, 1); the outer
+    loop counter-clockwise, holes clockwise, as smem stores them (the orientation UsdGeomNurbsPatch reads)."""
+    counts, orders, vcounts, knots, ranges, points = [], [], [], [], [], []
+    for loop in loops:
+        L = np.asarray(loop, dtype=float)
+        n = L.shape[0]
+        counts.append(1)
+        orders.append(2)
+        vcounts.append(n)
+        # clamped order-2 knots: 0, 0, 1, ..., n - 2, n - 1, n - 1
+        knots.extend([0.0] + list(range(n)) + [float(n - 1)])
+        ranges.append((0.0, float(n - 1)))
+        points.extend(np.c_[L, np.ones(n)].tolist())
+    from pxr import Gf
+
+    patch.CreateTrimCurveCountsAttr(counts)
+    patch.CreateTrimCurveOrdersAttr(orders)
+    patch.CreateTrimCurveVertexCountsAttr(vcounts)
+    patch.CreateTrimCurveKnotsAttr(Vt.DoubleArray(knots))
+    patch.CreateTrimCurveRangesAttr([Gf.Vec2d(*r) for r in ranges])
+    patch.CreateTrimCurvePointsAttr([Gf.Vec3d(*x) for x in points])
