@@ -83,6 +83,28 @@ def _model_summary(model) -> dict:
     }
 
 
+def _quadrature_choice(q: dict) -> dict:
+    """What the quadrature stage chose, from its report: rule, ray axis (and why), grid, point count."""
+    axis_why = None
+    if "grazing_area" in q:
+        axis_why = ("least surface grazing the rays (grazing area x, y, z: "
+                    + ", ".join(f"{g:.3g}" for g in q["grazing_area"]) + ")")
+    out = {k: q[k] for k in ("type", "axis", "grid", "cells", "points") if k in q}
+    out["axis_reason"] = q.get("axis_reason", axis_why)
+    # any other reason the stage gives for its choices (grid density, moment fit)
+    out.update({k: q[k] for k in q if (k.endswith("_reason") or k.endswith("_source") or k == "reason")
+                and k != "axis_reason"})
+    if "moment_fit" in q:
+        out["moment_fit"] = q["moment_fit"]
+    return out
+
+
+def _weights_choice(w: dict) -> dict:
+    """The cutoff the weights stage chose, where it came from, and the parts that got a wider one."""
+    return {"scheme": w.get("scheme"), "cutoff": w.get("cutoff"), "cutoff_source": w.get("cutoff_source"),
+            "widened_parts": list(w.get("widened_parts", []))}
+
+
 def _kinematics_summary(scene, model) -> dict:
     """Preprocess a scene (quadrature, weights, origins, fits) and report what was found."""
     from .pipeline import build_scene_model
@@ -93,6 +115,8 @@ def _kinematics_summary(scene, model) -> dict:
     km = build_scene_model(scene, model)
     r = km.report
     return {
+        "quadrature_choice": _quadrature_choice(r.get("quadrature", {})),
+        "weights_choice": _weights_choice(r.get("weight_field", {})),
         "quadrature_points": int(len(km.quadrature_points)),
         "volume": float(km.quadrature_volumes.sum()),
         "unmatched_rays": r.get("unmatched_rays"),
@@ -168,6 +192,25 @@ def _cmd_info(args) -> int:
         volume_unit = f" {unit}^3" if unit else ""
         print(f"  quadrature             {kin['quadrature_points']} points, volume {kin['volume']:.6g}{volume_unit}"
               f" ({kin['unmatched_rays']} rays did not close)")
+        qc = kin["quadrature_choice"]
+        grid = "x".join(str(n) for n in qc["grid"]) if qc.get("grid") else "?"
+        print(f"  quadrature chose       {qc.get('type', '?')}: rays along {qc.get('axis', '?')}"
+              f" ({qc.get('axis_reason') or 'the longest extent of the bounding box'}), grid {grid},"
+              f" {qc.get('points', kin['quadrature_points'])} points")
+        for k, v in qc.items():
+            if k.endswith("_reason") and k != "axis_reason" or k.endswith("_source") or k == "reason":
+                print(f"    {k:<20} {v}")
+        wc = kin["weights_choice"]
+        source = {"scene": "given by the scene", "cutoff_scale": "cutoff_scale x median part diagonal",
+                  "target_nonzeros": "bisected to target_nonzeros"}.get(wc.get("cutoff_source"), wc.get("cutoff_source"))
+        cutoff = f"{wc['cutoff']:.6g}" if isinstance(wc.get("cutoff"), (int, float)) else "?"
+        print(f"  weight cutoff          {cutoff}{' ' + unit if unit else ''} ({source})")
+        if wc["widened_parts"]:
+            print(f"  wider cutoff           {len(wc['widened_parts'])} of the parts, which it left without weight:")
+            for w in wc["widened_parts"][:20]:
+                print(f"    {w['label']:<30} {w['cutoff']:.6g}")
+            if len(wc["widened_parts"]) > 20:
+                print(f"    ... and {len(wc['widened_parts']) - 20} more (--json lists all)")
         print(f"  weights                {100 * kin['weight_sparsity']:.1f} % non-zero, {kin['fallback_points']} points"
               " fell back to the nearest part")
         print(f"  origins                {kin['origins']}")

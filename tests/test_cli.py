@@ -99,3 +99,30 @@ def test_schema_prints_json_schema(capsys):
 def test_every_scene_validates(scene, capsys):
     code, _, err = run(["validate", str(scene)], capsys)
     assert code == 0, err
+
+
+def test_info_prints_the_chosen_cutoff_the_widened_parts_and_the_quadrature_axis(tmp_path, capsys):
+    # the box whose face x = 1 has a thin strip out of the model-wide cutoff's reach (tests/test_weights.py)
+    from smem_plugins.geometry.model_io import write_model
+    from test_weights import STRIP_QUAD, _box_with_a_strip
+
+    write_model(_box_with_a_strip(), tmp_path / "strip.json")
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps({"geometry": {"type": "smem_json", "path": "strip.json"}, "quadrature": STRIP_QUAD,
+                                 "kinematics": {"order": 1, "origins": {"type": "single"},
+                                                "weights": {"type": "raycast_linear", "cutoff_scale": 0.055}}}))
+    code, out, _ = run(["info", str(scene), "--json"], capsys)
+    assert code == 0
+    kin = json.loads(out)["kinematics"]
+    wc, qc = kin["weights_choice"], kin["quadrature_choice"]
+    assert wc["cutoff"] == pytest.approx(0.055 * 2 ** 0.5) and wc["cutoff_source"] == "cutoff_scale"
+    assert [w["label"] for w in wc["widened_parts"]] == ["part 6 ('xmax_strip')"]
+    # a cube: every extent is 1, the longest-extent rule takes the first axis
+    assert qc["type"] == "raycast" and qc["axis"] == "x" and qc["grid"] == [8, 8]
+    assert qc["points"] == kin["quadrature_points"] == 8 * 8 * 4
+    code, out, _ = run(["info", str(scene)], capsys)
+    assert code == 0
+    assert "weight cutoff          0.0777817 m (cutoff_scale x median part diagonal)" in out
+    assert "wider cutoff           1 of the parts" in out
+    assert "part 6 ('xmax_strip')          0.130569" in out
+    assert "rays along x" in out and "grid 8x8, 256 points" in out

@@ -282,3 +282,51 @@ def test_bad_weighting_configuration_names_the_parameter():
     with pytest.raises(SmemError, match="target_nonzeros"):
         build_from_parts(model, origins="single", weighting={"type": "raycast_linear", "target_nonzeros": 0.1},
                          quadrature=quad)
+
+
+# ---------------------------------------------------------------- per-part cutoff
+def _box_with_a_strip(strip=0.01):
+    """The unit box with its face x = 1 split into a patch z in [0, 1 - strip] and a strip z in [1 - strip, 1]."""
+    from smem_core.geometry import Model
+
+    parts = [p for p in gen.box().parts if p.name != "xmax"]
+    parts.append(gen.flat_patch([1, 0, 0], [0, 1, 0], [0, 0, 1 - strip], name="xmax_main"))
+    parts.append(gen.flat_patch([1, 0, 1 - strip], [0, 1, 0], [0, 0, strip], name="xmax_strip"))
+    return Model(parts=parts, source="test:box_with_strip")
+
+
+# grid 8 x 8, 4 Gauss points per ray: the points nearest the strip (x = 0.9306, z = 0.9375) are
+# sqrt(0.0694^2 + 0.0525^2) = 0.087 from it; every face is within 0.0694. cutoff_scale 0.055 times the
+# median part diagonal sqrt(2) gives alpha = 0.0778: every part but the strip is in reach.
+STRIP_QUAD = {"type": "raycast", "grid": [8, 8], "points_per_interval": 4}
+
+
+def test_a_part_left_without_weight_gets_its_own_wider_cutoff():
+    model = _box_with_a_strip()
+    strip = [p.name for p in model.parts].index("xmax_strip")
+    # with that cutoff given by the scene the strip is refused, as before
+    with pytest.raises(SmemError, match="xmax_strip"):
+        build_from_parts(model, order=1, origins="single", quadrature=STRIP_QUAD,
+                         weighting={"type": "raycast_linear", "cutoff": 0.055 * np.sqrt(2)})
+    km = build_from_parts(model, order=1, origins="single", quadrature=STRIP_QUAD,
+                          weighting={"type": "raycast_linear", "cutoff_scale": 0.055})
+    alpha = 0.055 * np.sqrt(2)
+    assert km.field.cutoff == pytest.approx(alpha)
+    widened = km.report["weight_field"]["widened_parts"]
+    assert [w["part"] for w in widened] == [strip]
+    # its own cutoff: 1.5 times its distance to the nearest quadrature point (0.087 by hand, above)
+    assert widened[0]["cutoff"] == pytest.approx(1.5 * np.hypot(1 - 0.930568, 1 - 0.01 - 0.9375), rel=1e-3)
+    W = km.weights.dense()
+    assert W[:, strip].max() > 0
+    # the other parts: their weights with the model-wide cutoff alone, wherever the strip has none, and
+    # in the same proportions where it has some
+    base = RaycastLinearWeights.from_config({}).make_field(km.rest, alpha).evaluate(km.quadrature.points)
+    B = base.dense()
+    assert B[:, strip].max() == 0
+    none = W[:, strip] == 0
+    np.testing.assert_allclose(W[none], B[none], atol=1e-12)
+    some = ~none & ~base.fallback
+    assert some.sum() >= 8  # the strip's own cutoff reaches a row of points
+    others = np.delete(np.arange(len(model.parts)), strip)
+    rest_sum = W[some][:, others].sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(W[some][:, others], B[some][:, others] * rest_sum, atol=1e-9)

@@ -28,6 +28,12 @@ _LEN = "model length"
 #: surface may lie slightly closer than its triangles)
 SEARCH_MARGIN = 1.05
 
+#: a part left without weight by the model-wide cutoff gets its own, this factor times its distance to the
+#: nearest quadrature point (theta = 1 - 1 / 1.5 = 1/3 there with the linear ramp), doubled while it is
+#: still without weight (its nearest points may see another part first)
+WIDEN_MARGIN = 1.5
+WIDEN_STEPS = 8
+
 RAYCAST_PARAMS: dict[str, Param] = {
     "cutoff": Param(
         "json",
@@ -95,9 +101,11 @@ class RaycastWeightField(WeightField):
 
     def __init__(self, rest: RestGeometry, cutoff: float, *, ramp: str, smooth_width: float, rule: str,
                  refine: bool, threshold: float, gradient: str, fd_step: float, normalise=None,
-                 info: dict | None = None):
+                 info: dict | None = None, part_cutoffs: dict[int, float] | None = None):
         self.rest = rest
         self.cutoff = float(cutoff)
+        #: parts whose cutoff was widened beyond ``cutoff``: {part index: alpha_p [length]}
+        self.part_cutoffs = {int(p): float(a) for p, a in (part_cutoffs or {}).items()}
         self.ramp = ramp
         self.smooth_width = float(smooth_width)
         self.rule = rule
@@ -109,10 +117,22 @@ class RaycastWeightField(WeightField):
         self.info = dict(info or {})
 
     # ----------------------------------------------------------- pieces
+    @property
+    def reach(self) -> float:
+        """The largest cutoff of any part [length]."""
+        return max([self.cutoff, *self.part_cutoffs.values()])
+
+    def pair_cutoffs(self, prox: Proximity) -> np.ndarray:
+        """(h,) the cutoff of each pair's part [length]."""
+        a = np.full(len(prox), self.cutoff)
+        for p, ap in self.part_cutoffs.items():
+            a[prox.part == p] = ap
+        return a
+
     def pairs(self, points: np.ndarray, radius: float | None = None, *, gradients: bool = True) -> Proximity:
-        """Proximity data of the points within ``radius`` (default: the cutoff, with a margin), valid for
-        every cutoff up to ``radius``."""
-        reach = self.cutoff if radius is None else float(radius)
+        """Proximity data of the points within ``radius`` (default: the largest part cutoff, with a
+        margin), valid for every cutoff up to ``radius``."""
+        reach = self.reach if radius is None else float(radius)
         r = SEARCH_MARGIN * reach
         # theta depends on h only where h is below the cutoff (plus the smooth minimum's band)
         h_limit = reach * (1.0 + self.smooth_width) * (1.0 + 1e-9)
@@ -120,10 +140,22 @@ class RaycastWeightField(WeightField):
                          gradients=gradients, hit_limit=h_limit, skip_lonely=True)
 
     def theta(self, prox: Proximity, cutoff: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Distance weights (h,) and their gradients (h, 3) of the pairs at ``cutoff``."""
-        a = self.cutoff if cutoff is None else float(cutoff)
-        th, gth = distance_weights(prox.distance, prox.grad_distance, prox.hit, prox.grad_hit, a,
-                                   ramp=self.ramp, smooth_width=self.smooth_width)
+        """Distance weights (h,) and their gradients (h, 3) of the pairs at ``cutoff`` (default: each
+        pair's part cutoff)."""
+        if cutoff is not None or not self.part_cutoffs:
+            a = self.cutoff if cutoff is None else float(cutoff)
+            th, gth = distance_weights(prox.distance, prox.grad_distance, prox.hit, prox.grad_hit, a,
+                                       ramp=self.ramp, smooth_width=self.smooth_width)
+        else:
+            # distance_weights takes one cutoff: evaluate each group of pairs sharing one
+            a_pair = self.pair_cutoffs(prox)
+            th = np.zeros(len(prox))
+            gth = np.zeros((len(prox), 3))
+            for a in np.unique(a_pair):
+                g = a_pair == a
+                th[g], gth[g] = distance_weights(prox.distance[g], prox.grad_distance[g], prox.hit[g],
+                                                 prox.grad_hit[g], float(a), ramp=self.ramp,
+                                                 smooth_width=self.smooth_width)
         if self.rule == "self_inside":
             th = np.where(prox.self_first, 1.0, th)
             gth[prox.self_first] = 0.0
@@ -133,9 +165,9 @@ class RaycastWeightField(WeightField):
                      gradients: bool = True) -> BlendingWeights:
         """Blending weights from proximity data (pairs at least as far-reaching as the cutoff)."""
         a = self.cutoff if cutoff is None else float(cutoff)
-        sel = prox.distance < a
+        sel = prox.distance < (a if cutoff is not None else self.pair_cutoffs(prox))
         sub = prox.subset(sel) if not np.all(sel) else prox
-        th, gth = self.theta(sub, a)
+        th, gth = self.theta(sub, cutoff)
         pos = th > 0
         w, gw, S = self.normalise(n_points, sub.point[pos], th[pos], gth[pos] if gradients else None)
         return blend(n_points, self.rest.n_parts, sub.point[pos], sub.part[pos], w, gw,
@@ -168,8 +200,10 @@ class RaycastWeightField(WeightField):
                                info=dict(base.info))
 
     def report(self) -> dict:
+        widened = [{"part": p, "label": self.rest.part_label(p), "cutoff": a}
+                   for p, a in sorted(self.part_cutoffs.items())]
         return {"cutoff": self.cutoff, "rule": self.rule, "ramp": self.ramp, "smooth_width": self.smooth_width,
-                "threshold": self.threshold, "gradient": self.gradient, **self.info}
+                "threshold": self.threshold, "gradient": self.gradient, "widened_parts": widened, **self.info}
 
 
 def _bisect_cutoff(field: RaycastWeightField, X: np.ndarray, target: float, start: float,
@@ -213,18 +247,27 @@ def _bisect_cutoff(field: RaycastWeightField, X: np.ndarray, target: float, star
     return hi, prox
 
 
-def check_coverage(rest: RestGeometry, weights: BlendingWeights) -> None:
-    """Raise SmemError naming every part whose weight is zero at every point."""
+def check_coverage(rest: RestGeometry, weights: BlendingWeights, part_cutoffs: dict[int, float] | None = None) -> None:
+    """Raise SmemError naming every part whose weight is zero at every point.
+
+    part_cutoffs: the widened cutoffs already tried for some parts (named in the message).
+    """
     cov = weights.part_coverage()
     dead = np.flatnonzero(cov <= 0)
     if dead.size:
         names = ", ".join(rest.part_label(int(p)) for p in dead[:10])
         more = f" and {dead.size - 10} more" if dead.size > 10 else ""
+        tried = [p for p in dead if int(p) in (part_cutoffs or {})]
+        widened = ""
+        if tried:
+            widened = (" even with their own cutoff widened to "
+                       + ", ".join(f"{part_cutoffs[int(p)]:g} ({rest.part_label(int(p))})" for p in tried[:10])
+                       + " (the rays from the nearest points meet other parts first)")
         raise SmemError(
-            f"blending weights: {names}{more} have zero weight at every quadrature point, so their control "
-            f"points would move nothing (cutoff {weights.cutoff:g}, threshold {weights.info.get('threshold', '?')}). "
-            "Raise kinematics.weights.cutoff (or cutoff_scale / target_nonzeros), lower "
-            "kinematics.weights.threshold, or refine the quadrature"
+            f"blending weights: {names}{more} have zero weight at every quadrature point{widened}, so their "
+            f"control points would move nothing (cutoff {weights.cutoff:g}, threshold "
+            f"{weights.info.get('threshold', '?')}). Raise kinematics.weights.cutoff (or leave it null so that "
+            "each part's cutoff is widened as needed), lower kinematics.weights.threshold, or refine the quadrature"
         )
 
 
@@ -240,12 +283,44 @@ class RaycastWeighting(WeightingScheme):
     def normaliser(self):
         return normalise_closed_form
 
-    def make_field(self, rest: RestGeometry, cutoff: float, info: dict | None = None) -> RaycastWeightField:
+    def make_field(self, rest: RestGeometry, cutoff: float, info: dict | None = None,
+                   part_cutoffs: dict[int, float] | None = None) -> RaycastWeightField:
         c = self.config
         return RaycastWeightField(rest, cutoff, ramp=self.ramp, smooth_width=self.smooth_width(), rule=c["rule"],
                                   refine=c["refine"], threshold=c["threshold"], gradient=c["gradient"],
                                   fd_step=c["fd_step"], normalise=self.normaliser(),
-                                  info={"scheme": self.type, "threshold": c["threshold"], **(info or {})})
+                                  info={"scheme": self.type, "threshold": c["threshold"], **(info or {})},
+                                  part_cutoffs=part_cutoffs)
+
+    def widen(self, rest: RestGeometry, X: np.ndarray, field: RaycastWeightField, weights: BlendingWeights, *,
+              gradients: bool) -> tuple[RaycastWeightField, BlendingWeights]:
+        """Give every part left without weight its own, wider cutoff; the other parts keep ``field.cutoff``.
+
+        A dead part p starts at ``WIDEN_MARGIN * min_k d_p(X_k)`` (its distance to the nearest point
+        on the tessellation), doubled while it stays dead, up to four model sizes. X: (k, 3).
+        """
+        part_cutoffs: dict[int, float] = {}
+        limit = 4.0 * rest.size
+        info = {k: v for k, v in field.info.items() if k not in ("scheme", "threshold")}
+        for _ in range(WIDEN_STEPS):
+            dead = [int(p) for p in np.flatnonzero(weights.part_coverage() <= 0)]
+            if not dead:
+                break
+            grow = False
+            for p in dead:
+                if p in part_cutoffs:
+                    if part_cutoffs[p] < limit:
+                        part_cutoffs[p] = min(2.0 * part_cutoffs[p], limit)
+                        grow = True
+                else:
+                    d = rest.caster.closest(X, p)[0]
+                    part_cutoffs[p] = max(WIDEN_MARGIN * float(np.min(d)), field.cutoff * (1.0 + 1e-9))
+                    grow = True
+            if not grow:
+                break
+            field = self.make_field(rest, field.cutoff, info, part_cutoffs)
+            weights = field.evaluate(X, gradients=gradients)
+        return field, weights
 
     def prepare(self, rest: RestGeometry, points: np.ndarray, *,
                 gradients: bool = True) -> tuple[RaycastWeightField, BlendingWeights]:
@@ -264,5 +339,8 @@ class RaycastWeighting(WeightingScheme):
         else:
             field = self.make_field(rest, auto, {"cutoff_source": "cutoff_scale"})
             weights = field.evaluate(X, gradients=gradients)
-        check_coverage(rest, weights)
+        if c["cutoff"] is None and X.shape[0] and np.any(weights.part_coverage() <= 0):
+            # a chosen (not a scene's) cutoff: widen it for the parts it leaves without weight
+            field, weights = self.widen(rest, X, field, weights, gradients=gradients)
+        check_coverage(rest, weights, field.part_cutoffs)
         return field, weights
