@@ -12,32 +12,16 @@ from smem_core.output import RunFolder
 from smem_core.scene import load_scene
 from smem_core.simulation import DivergedError, SimulationError, build_system, simulate
 from smem_core.stages.integrator import State
+from small_scenes import frames, isolated_cache, small_box  # noqa: F401 (isolated_cache: autouse fixture)
 
 
 def scene(**over):
-    data = {
-        "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
-        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
-        "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "density": 1000.0}],
-        "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
-        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}],
-        "integrator": {"type": "linearly_implicit_euler", "dt": 0.01, "solver": "direct"},
-        "steps": 6,
-        "steps_per_frame": 2,
-    }
-    data.update(over)
-    return data
+    return small_box(**{"name": "", **over})
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path / "cache"))
 
 
-def _frames(out: Path) -> list[np.ndarray]:
-    run = RunFolder(out)
-    run._manifest = json.loads((out / "run.json").read_text())
-    return [run.load_state(f)["q"] for f in range(run.last_complete_frame() + 1)]
+_frames = frames
 
 
 @pytest.fixture(scope="module")

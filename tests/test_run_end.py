@@ -14,29 +14,15 @@ import pytest
 
 from smem_core.errors import SmemError
 from smem_core.simulation import SimulationError, simulate
+from small_scenes import frames, isolated_cache, small_box  # noqa: F401 (isolated_cache: autouse fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def scene(**over):
-    data = {
-        "name": "small",
-        "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
-        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
-        "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "density": 1000.0}],
-        "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
-        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}],
-        "integrator": {"type": "linearly_implicit_euler", "dt": 0.01, "solver": "direct"},
-        "steps": 6,
-        "steps_per_frame": 2,
-    }
-    data.update(over)
-    return data
+    return small_box(**over)
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path / "cache"))
 
 
 def _ended(out: Path) -> tuple[dict, dict]:

@@ -16,25 +16,13 @@ from smem_core.output import RunFolder, RunFolderError
 
 LOCK = ".smem-run.lock"  # the lock file's name (a documented part of the run-folder layout)
 from smem_core.simulation import simulate
+from small_scenes import frames, isolated_cache, small_box  # noqa: F401 (isolated_cache: autouse fixture)
 
 
 def scene(**over):
-    data = {
-        "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
-        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
-        "materials": [{"type": "linear", "youngs_modulus": 1e5, "density": 1000.0}],
-        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}],
-        "integrator": {"type": "linearly_implicit_euler", "dt": 0.01},
-        "steps": 4,
-        "steps_per_frame": 2,
-    }
-    data.update(over)
-    return data
+    return small_box(**{"loads": [], "materials": [{"type": "linear", "youngs_modulus": 1e5, "density": 1000.0}], "integrator": {"type": "linearly_implicit_euler", "dt": 0.01}, "steps": 4, **over})
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path / "cache"))
 
 
 def _state(k):

@@ -1,0 +1,43 @@
+"""The small scenes the run, monitor, lock, runtime and writer tests share, and helpers around them.
+
+``small_box(**over)``: a 0.2 x 0.1 x 0.1 m box of 6 biquadratic patches pinned at x = 0, sagging under gravity
+(-y), neo-Hookean, linearly implicit Euler, 6 steps, 4 frames; keys in ``over`` replace the scene's.
+``isolated_cache``: a fixture that gives each test its own preprocessing cache folder (import it into a
+test module to use it there, autouse). ``frames(out)``: every complete frame's control points of a run.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def small_box(**over) -> dict:
+    data = {
+        "name": "small",
+        "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
+        "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
+        "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "density": 1000.0}],
+        "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
+        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-9, -1, -1], [1e-9, 1, 1]]}}],
+        "integrator": {"type": "linearly_implicit_euler", "dt": 0.01, "solver": "direct"},
+        "steps": 6,
+        "steps_per_frame": 2,
+    }
+    data.update(over)
+    return data
+
+
+@pytest.fixture(autouse=True)
+def isolated_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path / "cache"))
+
+
+def frames(out: Path) -> list[np.ndarray]:
+    from smem_core.output import RunFolder
+
+    run = RunFolder(out)
+    run._manifest = json.loads((out / "run.json").read_text())
+    return [run.load_state(f)["q"] for f in range(run.last_complete_frame() + 1)]
