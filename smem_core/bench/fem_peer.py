@@ -80,11 +80,26 @@ def beam_mesh(beam: Cantilever, divisions):
     )
 
 
+def factor(Kf):
+    """Sparse LU of the free stiffness (symmetric ordering, no pivoting: K is positive definite)."""
+    import scipy.sparse.linalg as spla
+
+    return spla.splu(Kf, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+def first_frequency(Kf, Mf, lu) -> float:
+    """Lowest eigenfrequency [Hz] of (Kf, Mf) by shift-invert Lanczos about 0 on the factor ``lu`` of Kf."""
+    import scipy.sparse.linalg as spla
+
+    op = spla.LinearOperator(Kf.shape, matvec=lu.solve, dtype=float)
+    vals = spla.eigsh(Kf, k=1, M=Mf, sigma=0.0, which="LM", OPinv=op, return_eigenvectors=False)
+    return float(math.sqrt(float(vals.min())) / (2.0 * math.pi))
+
+
 def solve_cantilever(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2), *, static: bool = True,
                      modal: bool = True) -> FemResult:
     """Solve the cantilever on a structured tetrahedral mesh; see the module docstring."""
     skfem = _skfem()
-    import scipy.sparse.linalg as spla
     from skfem.helpers import dot
     from skfem.models.elasticity import lame_parameters, linear_elasticity
 
@@ -124,7 +139,7 @@ def solve_cantilever(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2)
     sec["assembly"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    lu = spla.splu(Kf, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    lu = factor(Kf)
     sec["factor"] = time.perf_counter() - t0
 
     res = FemResult(element=element, divisions=tuple(int(n) for n in divisions), tetrahedra=int(mesh.t.shape[1]),
@@ -139,11 +154,8 @@ def solve_cantilever(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2)
         res.tip_deflection_mean = _tip_face_mean(skfem, mesh, vec, u, beam)
     if modal:
         t0 = time.perf_counter()
-        Mf = M[free][:, free].tocsc()
-        op = spla.LinearOperator(Kf.shape, matvec=lu.solve, dtype=float)
-        vals = spla.eigsh(Kf, k=1, M=Mf, sigma=0.0, which="LM", OPinv=op, return_eigenvectors=False)
+        res.first_frequency = first_frequency(Kf, M[free][:, free].tocsc(), lu)
         sec["eigen_solve"] = time.perf_counter() - t0
-        res.first_frequency = float(math.sqrt(float(vals.min())) / (2.0 * math.pi))
     common = sec["mesh"] + sec["assembly"] + sec["factor"]
     if static:
         sec["static"] = common + sec["static_solve"]
@@ -159,7 +171,6 @@ def solve_twist(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2), ang
     both ends). Returns a :class:`FemResult` with ``twist_energy`` [J] and the stage seconds
     (``static`` = mesh + assembly + factor + solve)."""
     skfem = _skfem()
-    import scipy.sparse.linalg as spla
     from skfem.models.elasticity import lame_parameters, linear_elasticity
 
     if element not in ELEMENTS:
@@ -189,7 +200,7 @@ def solve_twist(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2), ang
     rhs = -(K[free][:, fixed] @ u[fixed])
     sec["assembly"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    lu = spla.splu(Kff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    lu = factor(Kff)
     sec["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     u[free] = lu.solve(rhs)

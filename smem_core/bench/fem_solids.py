@@ -11,7 +11,6 @@ gmsh and scikit-fem are the optional dependency ``smem[bench]``.
 """
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 import time
@@ -20,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SmemError
+from . import fem_peer
 
 
 def _libs():
@@ -75,7 +75,6 @@ def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_
                    gravity: float, h: float, *, modal: bool = True) -> SolidResult:
     """The clamped cylinder under gravity with P2 tetrahedra of size ``h``; see the module docstring."""
     _, _, skfem = _libs()
-    import scipy.sparse.linalg as spla
     from skfem.helpers import dot
     from skfem.models.elasticity import lame_parameters, linear_elasticity
 
@@ -102,7 +101,7 @@ def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_
     sec["assembly"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    lu = spla.splu(Kf, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    lu = fem_peer.factor(Kf)
     sec["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     u = np.zeros(K.shape[0])
@@ -123,11 +122,8 @@ def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_
             return density * dot(a, b)
 
         t0 = time.perf_counter()
-        Mf = skfem.asm(mass, basis)[free][:, free].tocsc()
-        op = spla.LinearOperator(Kf.shape, matvec=lu.solve, dtype=float)
-        vals = spla.eigsh(Kf, k=1, M=Mf, sigma=0.0, which="LM", OPinv=op, return_eigenvectors=False)
+        res.first_frequency = fem_peer.first_frequency(Kf, skfem.asm(mass, basis)[free][:, free].tocsc(), lu)
         sec["eigen_solve"] = time.perf_counter() - t0
-        res.first_frequency = float(math.sqrt(float(vals.min())) / (2.0 * math.pi))
     sec["static"] = sec["mesh"] + sec["assembly"] + sec["factor"] + sec["static_solve"]
     res.seconds = sec
     return res
