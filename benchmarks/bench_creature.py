@@ -24,7 +24,7 @@ SCENE = {
     "geometry": {"type": "creature", "legs": 6, "segments": 4, "body_pieces": 6},
     "materials": [{"type": "neohookean", "youngs_modulus": 1e6, "poisson_ratio": 0.4, "density": 1000.0}],
     "loads": [{"type": "gravity", "acceleration": [0.0, 0.0, -9.8]}],
-    "boundary_conditions": [{"type": "pin", "region": {"box": [[-0.1, -0.1, -0.1], [0.1, 0.1, 0.1]]}}],
+    "boundary_conditions": [{"type": "pin", "region": {"box": [[-0.15, -0.15, 0.25], [0.15, 0.15, 0.31]]}}],
     "integrator": {"type": "linearly_implicit_euler", "dt": 0.005},
     "output": [],
 }
@@ -46,7 +46,7 @@ def run(formulation: str, steps: int, folder: Path) -> dict:
                           env={**os.environ, **env}, timeout=3600)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise SystemExit(f"{formulation}: smem run failed:\n{proc.stderr[-2000:]}")
+        raise SystemExit(f"{formulation}: smem run failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}\n{proc.stdout[-2000:]}")
     summary = json.loads((out / "summary.json").read_text())
     rss = [int(line.split()[1]) for line in proc.stdout.splitlines() if line.startswith("MAXRSS")]
     return {"wall_s": wall, "peak_rss_mib": rss[0] / 1024 if rss else None, "summary": summary}

@@ -64,28 +64,31 @@ class StencilAssembler:
             g = np.stack([D3[d][pts][:, cols].toarray() for d in range(3)], axis=1)  # (m, 3, s)
             self.groups.append((pts, cols, np.ascontiguousarray(g)))
         self.flops = int(sum(36 * len(p) * len(c) ** 2 for p, c, _ in self.groups))
-        # where each group's (s, s) block lands in the flattened (n, n) matrix
-        self._targets = np.concatenate([(c[:, None] * self.n + c[None, :]).reshape(-1) for _, c, _ in self.groups]) \
-            if self.groups else np.zeros(0, dtype=np.int64)
 
     @property
     def n_groups(self) -> int:
         return len(self.groups)
 
-    def _pair_values(self, A: np.ndarray) -> np.ndarray:
-        """(6, sum_g s_g^2) the groups' blocks ``K^{ce}`` for the six pairs ``c <= e`` (see the module docs)."""
+    def _pair_blocks(self, A: np.ndarray) -> np.ndarray:
+        """(6, n * n) the flattened (n, n) blocks ``K^{ce}`` for the six pairs ``c <= e`` (see the module docs),
+        summed group by group: a group's (s, s) blocks are added where its control points land, so the memory is
+        6 n^2 doubles and one group's work at a time (holding every group's blocks at once took sum_g 6 s_g^2
+        doubles: 24 GB on a 72-part model whose stencils reach a thousand control points)."""
         A5 = np.asarray(A, dtype=float).reshape(-1, 3, 3, 3, 3)
         ci = np.array([c for c, _ in _PAIRS])
         ei = np.array([e for _, e in _PAIRS])
-        pieces = []
+        n = self.n
+        out = np.zeros((6, n * n))
         for pts, cols, g in self.groups:
             m, s = g.shape[0], g.shape[2]
             Ag = A5[pts][:, ci, :, ei, :]                      # (6, m, 3, 3): [p, k, d, f]
             T = np.matmul(Ag.transpose(1, 0, 2, 3).reshape(m, 18, 3), g)   # (m, 18, s): [k, (p, d), l]
             T = T.reshape(m, 6, 3, s).transpose(0, 2, 1, 3).reshape(3 * m, 6 * s)
             Kg = g.reshape(3 * m, s).T @ T                     # (s, 6 s): [j, (p, l)]
-            pieces.append(Kg.reshape(s, 6, s).transpose(1, 0, 2).reshape(6, s * s))
-        return np.concatenate(pieces, axis=1) if pieces else np.zeros((6, 0))
+            # within a group the control points are distinct, so the targets are too: += is a sum
+            targets = (cols[:, None] * n + cols[None, :]).reshape(-1)
+            out[:, targets] += Kg.reshape(s, 6, s).transpose(1, 0, 2).reshape(6, s * s)
+        return out
 
     def assemble_sparse(self, A: np.ndarray) -> sp.csr_matrix:
         """The same matrix as :meth:`assemble` in CSR form, (3n, 3n).
@@ -95,10 +98,10 @@ class StencilAssembler:
         densely but whose control points fit ``n^2`` doubles (see :data:`SPARSE_DENSE_BLOCK_LIMIT`).
         """
         n = self.n
-        vals = self._pair_values(A)
+        blocks = self._pair_blocks(A)
         rows, cols, data = [], [], []
         for p, (c, e) in enumerate(_PAIRS):
-            block = np.bincount(self._targets, weights=vals[p], minlength=n * n)
+            block = blocks[p]
             nz = np.flatnonzero(block)
             i, j = np.divmod(nz, n)
             rows.append(3 * i + c)
@@ -119,8 +122,7 @@ class StencilAssembler:
         (``A[k, 3c + d, 3e + f]``).
         """
         n = self.n
-        vals = self._pair_values(A)
-        blocks = [np.bincount(self._targets, weights=vals[p], minlength=n * n).reshape(n, n) for p in range(6)]
+        blocks = self._pair_blocks(A).reshape(6, n, n)
         K = np.empty((n, 3, n, 3))
         for p, (c, e) in enumerate(_PAIRS):
             K[:, c, :, e] = blocks[p]
