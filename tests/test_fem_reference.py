@@ -200,3 +200,20 @@ def test_twist_energy_is_bounded_below_by_saint_venant():
     assert fine == pytest.approx(sv, rel=0.05)
     # linear elasticity: the energy is quadratic in the angle
     assert solve_twist(BEAM, "P2", (10, 1, 1), 0.02).twist_energy == pytest.approx(4.0 * coarse, rel=1e-9)
+
+
+def test_the_curved_p2_peer_meshes_the_cylinder_and_agrees_with_beam_theory():
+    # an independent check of the curved-model reference: the curved mesh's volume is pi r^2 L (mathematics),
+    # and a slender clamped cylinder under gravity deflects like Euler-Bernoulli's q L^4 / (8 E I) within the
+    # shear and clamp effects (Timoshenko: +0.7 %)
+    import math
+
+    from smem_core.bench.fem_solids import solve_cylinder
+
+    r, L, E, rho, g = 0.05, 1.0, 1e8, 1000.0, 9.8
+    res = solve_cylinder(r, L, E, 0.3, rho, g, 0.05, modal=True)
+    assert res.volume == pytest.approx(math.pi * r * r * L, rel=2e-3)
+    eb = rho * g * math.pi * r * r * L ** 4 / (8 * E * math.pi * r ** 4 / 4)
+    assert res.end_deflection == pytest.approx(eb, rel=0.02)
+    f_eb = 1.875104 ** 2 / (2 * math.pi) * math.sqrt(E * math.pi * r ** 4 / 4 / (rho * math.pi * r * r * L ** 4))
+    assert res.first_frequency == pytest.approx(f_eb, rel=0.02)
