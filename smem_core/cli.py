@@ -57,6 +57,11 @@ def _cmd_validate(args) -> int:
         lines = [f"{scene.source}: {path}: {cls.kind} \"{cls.type}\" is not available yet ({cls.pending_reason})"
                  for path, cls in pending]
         raise SmemError("\n".join(lines) + "\nthe scene is valid but cannot be run with this version")
+    from . import preflight
+
+    # the sizes a run would refuse before building anything (generator counts, refinement)
+    with scene.naming_errors():
+        preflight.check_scene(scene)
     print(f"{scene.source}: valid")
     return 0
 

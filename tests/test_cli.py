@@ -126,3 +126,13 @@ def test_info_prints_the_chosen_cutoff_the_widened_parts_and_the_quadrature_axis
     assert "wider cutoff           1 of the parts" in out
     assert "part 6 ('xmax_strip')          0.130569" in out
     assert "rays along x" in out and "grid 8x8, 256 points" in out
+
+
+def test_validate_refuses_a_scene_whose_generator_asks_for_too_much(tmp_path, capsys):
+    from smem_core.cli import main
+
+    path = tmp_path / "big.json"
+    path.write_text('{"geometry": {"type": "slab_beam", "slabs": 10000000}}')
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "$.geometry.slabs" in err and "4e+07 parts" in err and "Traceback" not in err
