@@ -217,3 +217,17 @@ def test_the_curved_p2_peer_meshes_the_cylinder_and_agrees_with_beam_theory():
     assert res.end_deflection == pytest.approx(eb, rel=0.02)
     f_eb = 1.875104 ** 2 / (2 * math.pi) * math.sqrt(E * math.pi * r ** 4 / 4 / (rho * math.pi * r * r * L ** 4))
     assert res.first_frequency == pytest.approx(f_eb, rel=0.02)
+
+
+def test_the_curved_p2_peer_meshes_a_hollow_tube():
+    # the tube's volume is pi (b^2 - a^2) L; its Euler-Bernoulli deflection q L^4 / (8 E I), I = pi (b^4 - a^4) / 4
+    import math
+
+    from smem_core.bench.fem_solids import solve_cylinder
+
+    a, b, L, E, rho, g = 0.03, 0.05, 1.0, 1e8, 1000.0, 9.8
+    res = solve_cylinder(b, L, E, 0.3, rho, g, 0.05, modal=False, inner=a)
+    area = math.pi * (b * b - a * a)
+    assert res.volume == pytest.approx(area * L, rel=2e-3)
+    eb = rho * g * area * L ** 4 / (8 * E * math.pi * (b ** 4 - a ** 4) / 4)
+    assert res.end_deflection == pytest.approx(eb, rel=0.03)

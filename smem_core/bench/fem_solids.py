@@ -1,7 +1,7 @@
 """The FEM peer on curved solids: quadratic tetrahedra on curved gmsh meshes (scikit-fem).
 
-A cylinder cantilever (radius R, length L along z, centred at the origin, clamped on the face
-z = -L/2, gravity along -y) is meshed by gmsh (OpenCASCADE kernel, element size ``h``,
+A cylinder or hollow tube cantilever (radius R, inner radius R_i for a tube, length L along z, centred at
+the origin, clamped on the face z = -L/2, gravity along -y) is meshed by gmsh (OpenCASCADE kernel, element size ``h``,
 second-order elements, so the tetrahedra follow the curved wall) and solved with quadratic
 (P2) vector elements on that isoparametric mesh, linear isotropic elasticity. The answer is the
 quantity smem's ``end_deflection`` measure gives: the area mean of ``-u_y`` over the free end face,
@@ -47,8 +47,9 @@ class SolidResult:
     seconds: dict = field(default_factory=dict)
 
 
-def cylinder_mesh(radius: float, length: float, h: float):
-    """Second-order tetrahedral skfem mesh (MeshTet2) of the cylinder along z centred at the origin."""
+def cylinder_mesh(radius: float, length: float, h: float, inner: float = 0.0):
+    """Second-order tetrahedral skfem mesh (MeshTet2) of the cylinder along z centred at the origin (a hollow
+    tube of inner radius ``inner`` when it is > 0)."""
     gmsh, meshio, _ = _libs()
     from skfem.io.meshio import from_meshio
 
@@ -56,7 +57,10 @@ def cylinder_mesh(radius: float, length: float, h: float):
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("cylinder")
-        gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, radius)
+        outer = gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, radius)
+        if inner > 0:
+            hole = gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, inner)
+            gmsh.model.occ.cut([(3, outer)], [(3, hole)])
         gmsh.model.occ.synchronize()
         gmsh.option.setNumber("Mesh.MeshSizeMax", h)
         gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * h)
@@ -72,15 +76,16 @@ def cylinder_mesh(radius: float, length: float, h: float):
 
 
 def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_ratio: float, density: float,
-                   gravity: float, h: float, *, modal: bool = True) -> SolidResult:
-    """The clamped cylinder under gravity with P2 tetrahedra of size ``h``; see the module docstring."""
+                   gravity: float, h: float, *, modal: bool = True, inner: float = 0.0) -> SolidResult:
+    """The clamped cylinder (a tube with ``inner`` > 0) under gravity with P2 tetrahedra of size ``h``; see the
+    module docstring."""
     _, _, skfem = _libs()
     from skfem.helpers import dot
     from skfem.models.elasticity import lame_parameters, linear_elasticity
 
     sec: dict[str, float] = {}
     t0 = time.perf_counter()
-    mesh = cylinder_mesh(radius, length, h)
+    mesh = cylinder_mesh(radius, length, h, inner)
     vec = skfem.ElementVector(skfem.ElementTetP2())
     # the mapping is quadratic, so the integrands are rational: order 4 is exact for the straight tets and
     # converges with h on the curved ones

@@ -173,13 +173,17 @@ def _time_steps(art: dict, steps: int, step_repeats: int) -> dict:
 
 # ---------------------------------------------------------------------- peers
 def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
-    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder (:mod:`.fem_solids`), one row per
+    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder or tube (:mod:`.fem_solids`), one row per
     element size ``spec["sizes"]`` [m], and the Richardson extrapolation of each answer in the size."""
     from . import fem_peer, fem_solids
 
     geo = suite.scene.get("geometry") or {}
-    if geo.get("type") != "cylinder":
-        raise SmemError(f"peer problem 'cylinder' needs a cylinder geometry in the base scene, got {geo.get('type')!r}")
+    if geo.get("type") not in ("cylinder", "tube"):
+        raise SmemError("peer problem 'cylinder' needs a cylinder or tube geometry in the base scene, got "
+                        f"{geo.get('type')!r}")
+    tube = geo.get("type") == "tube"
+    radius = float(geo.get("outer", 0.5) if tube else geo.get("radius", 0.5))
+    inner = float(geo.get("inner", 0.4)) if tube else 0.0
     mats = suite.scene.get("materials") or [{}]
     mat = mats[0]
     g = float(np.linalg.norm((suite.scene.get("loads") or [{}])[0].get("acceleration", [0.0, -9.8, 0.0])))
@@ -187,9 +191,10 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
     rows, answers, sizes = [], {}, []
     for h in spec["sizes"]:
         with PeakMemory() as mem:
-            res = fem_solids.solve_cylinder(float(geo.get("radius", 0.5)), float(geo.get("height", 1.0)),
+            res = fem_solids.solve_cylinder(radius, float(geo.get("height", 1.0)),
                                             float(mat["youngs_modulus"]), float(mat["poisson_ratio"]),
-                                            float(mat["density"]), g, float(h), modal=bool(spec.get("modal", True)))
+                                            float(mat["density"]), g, float(h), modal=bool(spec.get("modal", True)),
+                                            inner=inner)
         secs = dict(res.seconds)
         secs["total"] = secs.get("static", 0.0) + secs.get("eigen_solve", 0.0)
         values = {"end_deflection": res.end_deflection, "first_frequency": res.first_frequency,
