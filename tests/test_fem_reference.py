@@ -226,7 +226,7 @@ def test_the_curved_p2_peer_meshes_a_hollow_tube():
     from smem_core.bench.fem_solids import solve_cylinder
 
     a, b, L, E, rho, g = 0.03, 0.05, 1.0, 1e8, 1000.0, 9.8
-    res = solve_cylinder(b, L, E, 0.3, rho, g, 0.05, modal=False, inner=a)
+    res = solve_cylinder(b, L, E, 0.3, rho, g, 0.03, modal=False, inner=a)
     area = math.pi * (b * b - a * a)
     assert res.volume == pytest.approx(area * L, rel=2e-3)
     eb = rho * g * area * L ** 4 / (8 * E * math.pi * (b ** 4 - a ** 4) / 4)
