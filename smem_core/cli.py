@@ -157,7 +157,7 @@ def _cmd_info(args) -> int:
         scene = load_scene(path)
         with scene.naming_errors():
             preflight.check_scene(scene)  # a generator's parts, before the model is built
-            model = scene.stage("geometry").model()
+            model = scene.stage("geometry").load()
         info = _model_summary(model)
         if model.refinement:
             info["refinement"] = model.refinement

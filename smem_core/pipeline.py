@@ -293,7 +293,7 @@ def build(scene) -> KinematicModel:
     sc = load_scene(scene)
     with sc.naming_errors():
         preflight.check_scene(sc)  # a generator's or refinement's parts, before the model is built
-        model = sc.stage("geometry").model()
+        model = sc.stage("geometry").load()
     return build_scene_model(sc, model)
 
 

@@ -168,7 +168,7 @@ def _refined_parts(stage, refine: dict) -> SizeEstimate:
 
     bare = type(stage)(**{**stage.config, "refine": None})
     bare.scene_length_unit = stage.scene_length_unit
-    model = bare.model()
+    model = bare.load()
     u, v, length, names = int(refine.get("u", 1)), int(refine.get("v", 1)), refine.get("length"), refine.get("parts")
     total = 0
     for p in model.parts:

@@ -319,7 +319,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     spf = int(sc.get("steps_per_frame", 1))
     integrator.setup(system, steps)
     unit = system.unit
-    model = sc.stage("geometry").model()
+    model = sc.stage("geometry").load()
     if model.n_control_points != system.n_control_points:
         raise SmemError(f"{sc.source}: $.geometry: the model has {model.n_control_points} control points but the "
                         f"preprocessed data {system.n_control_points}; clear the cache {cache_dir()}")

@@ -150,7 +150,7 @@ def test_the_default_formulation_does_not_depend_on_kappa_on_a_refined_cylinder(
         data["output"] = []
         data["coupling"] = {"kappa": kappa, **({"error": error} if error else {})}
         sc = load_scene(data)
-        km = build_scene_model(sc, sc.stage("geometry").model())
+        km = build_scene_model(sc, sc.stage("geometry").load())
         return Mechanics(sc, km).values("end_deflection")["end_deflection"]
 
     # 5e-6 is left: the first segment's pinned rim row removes some kernel motions that the term assumes free

@@ -274,7 +274,7 @@ def test_every_rule_integrates_volume_centroid_and_inertia_of_curved_solids_at_i
     from smem_core.testing import make_stage
 
     exact = exact_solid(solid)
-    model = make_stage("geometry", solid).model()
+    model = make_stage("geometry", solid).load()
     q = make_stage("quadrature", {"type": rule}).build(model)
     assert q.report["moment_fit"] == "done"
     V = q.total_volume

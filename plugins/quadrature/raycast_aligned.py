@@ -94,10 +94,10 @@ def cell_edges(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: flo
 GRAZING_COS = 0.05
 
 
-def grazing_areas(model, tol: float) -> np.ndarray:
+def grazing_areas(model, tol: float) -> tuple[np.ndarray, float]:
     """(3,) per ray axis, the surface area [length^2] that runs along the rays (``|n . axis| <``
     :data:`GRAZING_COS`), leaving out planar parts perpendicular to a transverse axis (their edges lie on
-    aligned cell edges).
+    aligned cell edges); and the total surface area.
 
     Rays along a wall see a chord length that jumps from zero to the wall's length at the wall: the
     cross-section integrand is an indicator there, which a tensor Gauss rule over cells integrates
@@ -105,24 +105,25 @@ def grazing_areas(model, tol: float) -> np.ndarray:
     chord that falls to zero like a square root. The best axis has the least such area.
     """
     out = np.zeros(3)
+    total = 0.0
     for part in model.parts:
         s = part.sample("gauss_legendre", 1)
+        total += float(s.weights.sum())
         n = s.normals
         box = part.bounding_box()
         for axis in range(3):
-            along = np.abs(n[:, axis]) < GRAZING_COS
             flat = [b for b in range(3) if b != axis and box[1, b] - box[0, b] <= tol]
             if flat:
                 continue
-            out[axis] += float(s.weights[along].sum())
-    return out
+            out[axis] += float(s.weights[np.abs(n[:, axis]) < GRAZING_COS].sum())
+    return out, total
 
 
 def auto_axis(model, box: np.ndarray, tol: float) -> tuple[int, dict]:
     """The ray axis with the least grazing area (:func:`grazing_areas`); ties (within 1 % of the total area)
     go to the longest extent of the box. Returns the axis and the areas (for the report)."""
-    g = grazing_areas(model, tol)
-    total = sum(float(p.sample("gauss_legendre", 1).weights.sum()) for p in model.parts) or 1.0
+    g, total = grazing_areas(model, tol)
+    total = total or 1.0
     ext = np.asarray(box[1] - box[0], dtype=float)
     best = min(range(3), key=lambda a: (round(g[a] / (0.01 * total)), -ext[a], a))
     return int(best), {"grazing_area": [float(x) for x in g]}

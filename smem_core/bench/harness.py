@@ -55,7 +55,7 @@ def build_level(scene: dict, scene_dir: Path, level: str) -> tuple[dict, dict]:
     if level == "quadrature":
         from ..kernels.scene_mesh import scene_mesh
 
-        model = sc.stage("geometry").model()
+        model = sc.stage("geometry").load()
         seconds["geometry"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         mesh = scene_mesh(model, int(sc.get("tessellation.resolution", 8)))

@@ -160,7 +160,8 @@ class MechanicalSystem:
         a = dm.sample_areas
         sp_part = dm.sample_parts
         if error in ("own", "kernel"):
-            from ..kinematics.coupling import gamma_matrix, held_parts, kernel_complement, part_diagonals
+            from ..kinematics.coupling import (gamma_matrix, held_parts, kernel_basis, kernel_complement,
+                                               part_diagonals)
 
             held = held_parts(dm.part_offsets, fixed)
             gamma_held = float(kappa_held) * E_part / part_diagonals(dm.q0, dm.part_offsets)
@@ -172,10 +173,11 @@ class MechanicalSystem:
                 zero = np.zeros_like(gamma)
                 A_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held)
                 A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held)
-                E_gamma = sp.csr_matrix(kernel_complement(A_free, dm.Pi)) + A_held
+                K = kernel_basis(dm.Pi)  # one SVD for both the stiffness and the mass term
+                E_gamma = sp.csr_matrix(kernel_complement(A_free, K=K)) + A_held
                 # the error's mass acts on the surface modes alone too (gamma / mu is one number per part)
                 M_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, mu, zero, held)
-                E_mu = sp.csr_matrix(kernel_complement(M_free, dm.Pi))
+                E_mu = sp.csr_matrix(kernel_complement(M_free, K=K))
         elif error == "blend":
             D = sp.csr_matrix(dm.Sq - dm.J)
             E_gamma = sp.csr_matrix(D.T @ sp.diags(a * gamma[sp_part]) @ D)

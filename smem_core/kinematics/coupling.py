@@ -109,7 +109,7 @@ def kernel_basis(Pi: sp.csr_matrix) -> np.ndarray:
     return Vt[r:].T
 
 
-def kernel_complement(A: sp.csr_matrix, Pi: sp.csr_matrix) -> np.ndarray:
+def kernel_complement(A: sp.csr_matrix, Pi: sp.csr_matrix | None = None, K: np.ndarray | None = None) -> np.ndarray:
     """Dense scalar (N, N) ``A K (K^T A K)^+ K^T A``: the part of the error form ``q^T A q`` that motions in the
     kernel ``K`` of ``Pi`` can remove.
 
@@ -119,9 +119,11 @@ def kernel_complement(A: sp.csr_matrix, Pi: sp.csr_matrix) -> np.ndarray:
     The first part depends on z alone, so penalising it stiffens the fits by kappa (measured on a refined
     cylinder: the tip moved 1.9 points over kappa = 1 ... 100). This form is the second part only: it is zero for
     the best surface of every z, so it exerts no force on the fits, and it is positive on every surface mode
-    that the own error sees (``K^T A K`` positive definite).
+    that the own error sees (``K^T A K`` positive definite). K: the kernel basis, when already computed
+    (:func:`kernel_basis` of ``Pi``).
     """
-    K = kernel_basis(Pi)
+    if K is None:
+        K = kernel_basis(Pi)
     if K.shape[1] == 0:
         return np.zeros(A.shape)
     AK = np.asarray(A @ K)

@@ -213,10 +213,6 @@ class GeometrySource(Stage):
         out, refined = refine_model(out, self.config.get("refine"))
         return replace(out, warnings=warnings, length_unit=unit, refinement=refined)
 
-    def model(self) -> Model:
-        """The scene's model: :meth:`load` (which places and refines it)."""
-        return self.load()
-
 
 class ModelFileSource(GeometrySource):
     """A geometry source that reads one model file given by ``path``.
