@@ -30,6 +30,10 @@ _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 SPARSE_DENSE_BLOCK_LIMIT = 6000
 
 
+#: the most bytes of group blocks held before they are summed into place
+CHUNK_BYTES = 256 * 2 ** 20
+
+
 class StencilAssembler:
     """Dense stiffness over the free control points from per-point tangents.
 
@@ -70,24 +74,40 @@ class StencilAssembler:
         return len(self.groups)
 
     def _pair_blocks(self, A: np.ndarray) -> np.ndarray:
-        """(6, n * n) the flattened (n, n) blocks ``K^{ce}`` for the six pairs ``c <= e`` (see the module docs),
-        summed group by group: a group's (s, s) blocks are added where its control points land, so the memory is
-        6 n^2 doubles and one group's work at a time (holding every group's blocks at once took sum_g 6 s_g^2
-        doubles: 24 GB on a 72-part model whose stencils reach a thousand control points)."""
+        """(6, n * n) the flattened (n, n) blocks ``K^{ce}`` for the six pairs ``c <= e`` (see the module docs).
+
+        The groups' (s, s) blocks are gathered and summed into place by one bincount per pair, in chunks of at
+        most :data:`CHUNK_BYTES`: holding every group's blocks at once took sum_g 6 s_g^2 doubles (24 GB on a
+        72-part model whose stencils reach a thousand control points); a small model is one chunk.
+        """
         A5 = np.asarray(A, dtype=float).reshape(-1, 3, 3, 3, 3)
         ci = np.array([c for c, _ in _PAIRS])
         ei = np.array([e for _, e in _PAIRS])
         n = self.n
         out = np.zeros((6, n * n))
+        pieces, targets, held = [], [], 0
+
+        def flush():
+            if pieces:
+                vals, tg = np.concatenate(pieces, axis=1), np.concatenate(targets)
+                for p in range(6):
+                    out[p] += np.bincount(tg, weights=vals[p], minlength=n * n)
+                pieces.clear()
+                targets.clear()
+
         for pts, cols, g in self.groups:
             m, s = g.shape[0], g.shape[2]
             Ag = A5[pts][:, ci, :, ei, :]                      # (6, m, 3, 3): [p, k, d, f]
             T = np.matmul(Ag.transpose(1, 0, 2, 3).reshape(m, 18, 3), g)   # (m, 18, s): [k, (p, d), l]
             T = T.reshape(m, 6, 3, s).transpose(0, 2, 1, 3).reshape(3 * m, 6 * s)
             Kg = g.reshape(3 * m, s).T @ T                     # (s, 6 s): [j, (p, l)]
-            # within a group the control points are distinct, so the targets are too: += is a sum
-            targets = (cols[:, None] * n + cols[None, :]).reshape(-1)
-            out[:, targets] += Kg.reshape(s, 6, s).transpose(1, 0, 2).reshape(6, s * s)
+            pieces.append(Kg.reshape(s, 6, s).transpose(1, 0, 2).reshape(6, s * s))
+            targets.append((cols[:, None] * n + cols[None, :]).reshape(-1))
+            held += 7 * 8 * s * s  # six values and one target per entry
+            if held > CHUNK_BYTES:
+                flush()
+                held = 0
+        flush()
         return out
 
     def assemble_sparse(self, A: np.ndarray) -> sp.csr_matrix:
