@@ -3,7 +3,7 @@ blocks at once and summing them with one bincount per pair (before), on the same
 
 Models: the cantilever of 8 and 16 slabs (default formulation, scenes/cantilever.json's quadrature) and the
 creature of benchmarks/bench_creature.py. Per model: the median of ``--repeats`` assemblies of each way, their
-ratio, the peak extra memory each way needs (the before way's sum_g 6 s_g^2 doubles, computed, not allocated
+ratio (the two ways alternated), the peak extra memory each way needs (the before way's sum_g 6 s_g^2 doubles, computed, not allocated
 where it would not fit) and the largest difference of the two matrices (they must agree to rounding).
 Results: benchmarks/results/assembly_ab.json.
 
@@ -67,14 +67,13 @@ def measure(name, scene, repeats):
     asm.assemble(A)  # untimed: first touches of the memory, for both ways alike
     if held < 4e9:
         before(asm, A)
-    t_now = []
-    for _ in range(repeats):
+    t_now, t_before = [], []
+    for _ in range(repeats):  # alternated, so drifts of the shared machine's load hit both ways alike
         t0 = time.perf_counter(); K1 = asm.assemble(A); t_now.append(time.perf_counter() - t0)
+        if held < 4e9:
+            t0 = time.perf_counter(); K0 = before(asm, A); t_before.append(time.perf_counter() - t0)
     out["now_s"] = statistics.median(t_now)
     if held < 4e9:
-        t_before = []
-        for _ in range(repeats):
-            t0 = time.perf_counter(); K0 = before(asm, A); t_before.append(time.perf_counter() - t0)
         out["before_s"] = statistics.median(t_before)
         out["ratio_now_over_before"] = out["now_s"] / out["before_s"]
         out["max_difference_relative"] = float(np.abs(K1 - K0).max() / np.abs(K0).max())
