@@ -12,10 +12,11 @@ Everything that depends on the region follows it:
   clipped polygon is cut into triangles (constrained Delaunay), each integrated by a collapsed
   (Duffy) tensor Gauss rule. The area weights sum to the area of the trimmed surface up to the
   polyline approximation of the trimming curves (second order in the loop spacing).
-* :meth:`TrimmedNurbsSurface.tessellate`: a constrained triangulation (the ``triangle``
-  package) of the region, whose boundary vertices are exactly the loop points (no point is
-  added on a loop, so faces that sample a shared edge at the same points meet without gaps)
-  and whose interior vertices are the points of the untrimmed parameter grid inside it.
+* :meth:`TrimmedNurbsSurface.tessellate`: the untrimmed parameter grid's cells that lie well
+  inside the region, two triangles each, and a constrained Delaunay triangulation (shapely) of
+  the band that remains along the loops. Boundary vertices are exactly the loop points (no
+  point is added on a loop, so faces that sample a shared edge at the same points meet without
+  gaps); the mesh is conforming (every grid vertex on the band's outline is a band vertex).
 * :meth:`TrimmedNurbsSurface.closest_points`: the untrimmed closest point where it lies in the
   region, otherwise the closest point of the boundary polyline mapped onto the surface.
 
@@ -306,44 +307,65 @@ class TrimmedNurbsSurface(NurbsSurface):
 
     # ------------------------------------------------------------ tessellation
     def tessellate(self, resolution: int = 8) -> Tessellation:
-        """A constrained triangulation of the trimmed region: boundary vertices are the loop points,
-        interior ones the points of the untrimmed ``resolution`` grid inside the region and farther than
-        a third of a grid cell from the boundary. Triangles are counter-clockwise about ``x_u x x_v``."""
-        import shapely
-        import triangle
+        """A conforming triangulation of the trimmed region on the untrimmed ``resolution`` grid.
 
+        Cells of the grid inside the region and farther than a third of a cell from every loop
+        are kept whole, two triangles each (split as the untrimmed tessellation splits them). The
+        rest of the region, a band along the loops bounded by the loop segments and by grid edges
+        of the whole cells, gets a constrained Delaunay triangulation (:func:`_band_triangles`).
+        Boundary vertices are exactly the loop points: nothing is added on a loop, so faces that
+        sample a shared edge at the same points meet without gaps. Vertices are the loop points
+        and the grid points used, each once; triangles are counter-clockwise about ``x_u x x_v``.
+        """
+        import shapely
+        from scipy.spatial import cKDTree
+
+        label = self.name or "<unnamed>"
         tu, tv = self._grid_params(resolution)
-        U, V = np.meshgrid(tu, tv, indexing="ij")
-        grid = np.stack([U.ravel(), V.ravel()], 1)
         du = np.diff(tu).min() if tu.size > 1 else 1.0
         dv = np.diff(tv).min() if tv.size > 1 else 1.0
-        # distances measured in cell units so that anisotropic cells are treated alike
+        # geometry in cell units so that anisotropic cells are treated alike
         scale = np.array([1.0 / du, 1.0 / dv])
+        su_, sv_ = tu * scale[0], tv * scale[1]
         loops_s = [L * scale for L in self._loops]
         poly_s = shapely.Polygon(loops_s[0], loops_s[1:])
-        g_s = grid * scale
-        inside = shapely.contains_xy(poly_s, g_s[:, 0], g_s[:, 1])
-        far = shapely.distance(poly_s.boundary, shapely.points(g_s[inside])) > 1.0 / 3.0
-        interior = grid[np.flatnonzero(inside)[far]]
-        bverts, segs, start = [], [], 0
-        for L in self._loops:
-            pts = L[:-1]
-            n = pts.shape[0]
-            bverts.append(pts)
-            idx = start + np.arange(n)
-            segs.append(np.stack([idx, np.roll(idx, -1)], 1))
-            start += n
-        b = np.concatenate(bverts)
-        verts2 = np.concatenate([b, interior]) * scale
-        tri = triangle.triangulate({"vertices": verts2, "segments": np.concatenate(segs)}, "pYQ")
-        uv = np.asarray(tri["vertices"], float) / scale
-        if uv.shape[0] != verts2.shape[0]:  # 'Y' forbids new points; a crossing would add some
-            raise GeometryError("trimming loops could not be triangulated without new boundary points",
-                                part=self.name or "<unnamed>")
-        uv[: b.shape[0]] = b  # exact loop points (no round trip through the scaling)
-        tris = np.asarray(tri["triangles"], dtype=np.int64)
-        cen = uv[tris].mean(axis=1) * scale
-        tris = tris[shapely.contains_xy(poly_s, cen[:, 0], cen[:, 1])]
+        shapely.prepare(poly_s)
+        nu_, nv_ = tu.size, tv.size
+        A0, B0 = np.meshgrid(su_[:-1], sv_[:-1], indexing="ij")
+        A1, B1 = np.meshgrid(su_[1:], sv_[1:], indexing="ij")
+        boxes = shapely.box(A0, B0, A1, B1)  # (nu_ - 1, nv_ - 1)
+        whole = shapely.contains_properly(poly_s, boxes)
+        whole[whole] = shapely.distance(poly_s.boundary, boxes[whole]) > 1.0 / 3.0
+        whole = _without_pinches(whole)
+        # whole cells: two triangles on the grid's vertex numbering i * nv_ + j
+        i, j = np.nonzero(whole)
+        a = i * nv_ + j
+        b, c, d = a + nv_, a + nv_ + 1, a + 1
+        cell_tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+        # the band: the region less the whole cells (their union keeps every grid vertex on its outline)
+        band = poly_s if not whole.any() else shapely.difference(poly_s, shapely.coverage_union_all(boxes[whole]))
+        corners = _band_triangles(band, label)  # (m, 3, 2), cell units
+        # vertex numbering: loop points first (exact values), then the grid's; a band corner is the
+        # loop or grid point it was computed from (merged by position, so shared points are one vertex)
+        U, V = np.meshgrid(tu, tv, indexing="ij")
+        grid = np.stack([U.ravel(), V.ravel()], 1)
+        loop_pts = np.concatenate([L[:-1] for L in self._loops])
+        known = np.concatenate([loop_pts, grid])
+        dist, idx = cKDTree(known * scale).query(corners.reshape(-1, 2))
+        if corners.size and dist.max() > 1e-7:
+            k = int(np.argmax(dist))
+            raise GeometryError(
+                "the trimmed region could not be triangulated on its loop and grid points (the triangulation "
+                f"made a new point at (u, v) = {(corners.reshape(-1, 2)[k] / scale).tolist()}); check the "
+                "trimming loops", part=label)
+        tris = np.concatenate([idx.reshape(-1, 3), cell_tris + loop_pts.shape[0]]).astype(np.int64)
+        # the same point may stand twice in `known` (a loop point on the grid, a hole touching the outer
+        # loop): one index per distinct position
+        _, first, inverse = np.unique(known, axis=0, return_index=True, return_inverse=True)
+        tris = first[inverse.reshape(-1)][tris]
+        used, tris = np.unique(tris, return_inverse=True)
+        tris = tris.reshape(-1, 3)
+        uv = known[used]
         # counter-clockwise in (u, v)
         p = uv[tris]
         cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
@@ -392,6 +414,51 @@ class TrimmedNurbsSurface(NurbsSurface):
         p = np.asarray(params, dtype=float).reshape(-1, 2)
         w = max(b - a for a, b in self.domain)
         return shapely.distance(self._polygon().boundary, shapely.points(p)) <= tol * w
+
+
+def _without_pinches(whole: np.ndarray) -> np.ndarray:
+    """(nu, nv) cell mask less the cells that meet another kept cell only at a corner.
+
+    Two kept cells diagonal to each other with both other cells of their 2 x 2 block in the band
+    would pinch the band to a point; one of the two joins the band instead (repeated until none
+    is left), so that every band polygon has simple, non-touching rings.
+    """
+    w = whole.copy()
+    while True:
+        a, b, c, d = w[:-1, :-1], w[1:, :-1], w[:-1, 1:], w[1:, 1:]
+        ad = a & d & ~b & ~c  # (i, j) and (i + 1, j + 1) kept
+        bc = b & c & ~a & ~d  # (i + 1, j) and (i, j + 1) kept
+        if not (ad.any() or bc.any()):
+            return w
+        w[:-1, :-1][ad] = False
+        w[1:, :-1][bc] = False
+
+
+def _band_triangles(band, label: str) -> np.ndarray:
+    """(m, 3, 2) corners of a constrained Delaunay triangulation of a (multi)polygon with holes,
+    using its ring vertices only (no point added).
+
+    GEOS's constrained Delaunay triangulator through shapely (BSD; GEOS is LGPL, linked
+    dynamically): already a dependency, it triangulates polygons with holes without new points,
+    which keeps loop points the only boundary vertices.
+    """
+    import shapely
+
+    if band.is_empty:
+        return np.zeros((0, 3, 2))
+    try:
+        tris = shapely.constrained_delaunay_triangles(band)
+    except shapely.errors.GEOSException as e:
+        raise GeometryError(f"the trimmed region could not be triangulated ({e}); check the trimming loops",
+                            part=label) from None
+    polys = shapely.get_parts(tris)
+    if polys.size == 0:
+        return np.zeros((0, 3, 2))
+    coords = shapely.get_coordinates(polys)
+    if coords.shape[0] != 4 * polys.size:
+        raise GeometryError("the trimmed region's triangulation returned a polygon that is not a triangle",
+                            part=label)
+    return coords.reshape(-1, 4, 2)[:, :3]
 
 
 def unwrap_loop(surface: NurbsSurface, uv: np.ndarray) -> np.ndarray:
