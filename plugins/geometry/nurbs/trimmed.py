@@ -309,7 +309,7 @@ class TrimmedNurbsSurface(NurbsSurface):
     def tessellate(self, resolution: int = 8) -> Tessellation:
         """A conforming triangulation of the trimmed region on the untrimmed ``resolution`` grid.
 
-        Cells of the grid inside the region and farther than a third of a cell from every loop
+        Cells of the grid inside the region and farther than a sixth of a cell from every loop
         are kept whole, two triangles each (split as the untrimmed tessellation splits them). The
         rest of the region, a band along the loops bounded by the loop segments and by grid edges
         of the whole cells, gets a constrained Delaunay triangulation (:func:`_band_triangles`).
@@ -335,7 +335,10 @@ class TrimmedNurbsSurface(NurbsSurface):
         A1, B1 = np.meshgrid(su_[1:], sv_[1:], indexing="ij")
         boxes = shapely.box(A0, B0, A1, B1)  # (nu_ - 1, nv_ - 1)
         whole = shapely.contains_properly(poly_s, boxes)
-        whole[whole] = shapely.distance(poly_s.boundary, boxes[whole]) > 1.0 / 3.0
+        # a sixth of a cell: a band triangle against a whole cell keeps a height of at least that. On the
+        # trimmed test models 1/6, 1/8 and 1/12 gave the same meshes, with fewer angles under 5 degrees
+        # than 1/4, 1/3 or 1/2 (28 % against 37 % on the plate with a hole read from a B-rep)
+        whole[whole] = shapely.distance(poly_s.boundary, boxes[whole]) > 1.0 / 6.0
         whole = _without_pinches(whole)
         # whole cells: two triangles on the grid's vertex numbering i * nv_ + j
         i, j = np.nonzero(whole)
