@@ -345,7 +345,9 @@ class TrimmedNurbsSurface(NurbsSurface):
         a = i * nv_ + j
         b, c, d = a + nv_, a + nv_ + 1, a + 1
         cell_tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-        # the band: the region less the whole cells (their union keeps every grid vertex on its outline)
+        # the band: the region less the whole cells (their union keeps every grid vertex on its outline).
+        # Clipping each boundary cell to the region instead would add points where grid lines cross the
+        # loops, which the neighbouring face does not have: gaps between faces.
         band = poly_s if not whole.any() else shapely.difference(poly_s, shapely.coverage_union_all(boxes[whole]))
         corners = _band_triangles(band, label)  # (m, 3, 2), cell units
         # vertex numbering: loop points first (exact values), then the grid's; a band corner is the
