@@ -216,7 +216,7 @@ def test_generators_reject_bad_input(call, text):
 
 def test_generator_sources_declare_every_argument():
     expected = {"sphere": gen.sphere, "torus": gen.torus, "cylinder": gen.cylinder, "tube": gen.tube, "box": gen.box,
-                "slab_beam": gen.slab_beam, "creature": gen.creature}
+                "slab_beam": gen.slab_beam, "creature": gen.creature, "torus_arc": gen.torus_arc}
     assert [c.type for c in gen.GENERATOR_SOURCES] == list(expected)
     for cls in gen.GENERATOR_SOURCES:
         assert issubclass(cls, GeometrySource) and cls.kind == "geometry" and cls.doc()

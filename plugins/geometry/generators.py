@@ -127,6 +127,66 @@ def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.
     return Model(parts=parts, source="generator:tube")
 
 
+def _arc(angle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rational quadratic arc of the unit circle from (1, 0) counter-clockwise by ``angle`` [rad], 0 < angle < 2 pi,
+    in ``n = ceil(angle / (pi/2))`` equal pieces joined by double knots: points (2n+1, 2), weights (2n+1,),
+    knots (2n+4,) on [0, 1] (The NURBS Book, algorithm A7.1)."""
+    n = max(int(np.ceil(angle / (0.5 * np.pi) - 1e-12)), 1)
+    half = 0.5 * angle / n
+    t = np.linspace(0.0, angle, 2 * n + 1)
+    points = np.stack([np.cos(t), np.sin(t)], axis=1)
+    weights = np.ones(2 * n + 1)
+    points[1::2] /= np.cos(half)  # the middle control point of each piece: where its end tangents meet
+    weights[1::2] = np.cos(half)
+    inner = np.repeat(np.arange(1, n) / n, 2)
+    knots = np.concatenate([[0.0, 0.0, 0.0], inner, [1.0, 1.0, 1.0]])
+    return points, weights, knots
+
+
+def torus_arc(major: float = 1.0, minor: float = 0.05, angle: float = 90.0, center=(0.0, 0.0, 0.0)) -> Model:
+    """A curved beam: the part of a ring torus about the z axis between the azimuths 0 and ``angle`` [degrees],
+    closed by two flat disk caps; three rational biquadratic parts.
+
+    The tube's centre line is the arc ``center + major (cos t, sin t, 0)``, t in [0, angle]. Part ``side``: u
+    along the arc (one rational quadratic piece per quarter turn or less, so ``geometry.refine.u`` cuts it into
+    segments along the arc), v around the tube (the 9-point circle). Caps (as those of :func:`cylinder`, the
+    edge u = 0 collapsed to the disk's centre): ``cap_start`` in the plane y = 0 (normal -y) and ``cap_end`` in
+    the plane at azimuth ``angle`` (normal along the arc).
+    """
+    R = _positive(major, "major radius", "torus_arc")
+    a = _positive(minor, "minor radius", "torus_arc")
+    if not a < R:
+        raise GeometryError(f"minor radius must be < major radius, got minor={a}, major={R}",
+                            source="torus_arc generator")
+    deg = float(angle)
+    if not (np.isfinite(deg) and 0.0 < deg < 360.0):
+        raise GeometryError(f"angle must be a number of degrees in (0, 360), got {angle!r}",
+                            source="torus_arc generator")
+    c = _center(center, "torus_arc")
+    arc, arc_w, arc_knots = _arc(np.radians(deg))
+    # tube circle counter-clockwise in (r, z) with u along increasing azimuth: x_u x x_v points out of the tube
+    r = R + a * _CIRCLE[:, 0]
+    z = a * _CIRCLE[:, 1]
+    grid = np.empty((arc.shape[0], 9, 3))
+    grid[:, :, 0] = arc[:, None, 0] * r[None, :]
+    grid[:, :, 1] = arc[:, None, 1] * r[None, :]
+    grid[:, :, 2] = z[None, :]
+    side = NurbsSurface((2, 2), (arc_knots, _CIRCLE_KNOTS), grid + c, np.outer(arc_w, _CIRCLE_W), "side")
+    t1 = np.radians(deg)
+    e_end = np.array([np.cos(t1), np.sin(t1), 0.0])
+    ez = np.array([0.0, 0.0, 1.0])
+    # a disk cap of radius a about R e, spanned by (e1, e2): normal e1 x e2
+    caps = [("cap_start", np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), ez),  # x cross z = -y
+            ("cap_end", e_end, ez, e_end)]  # z cross e = the arc's direction at its end
+    parts = [side]
+    knots = np.array([0, 0, 0, 1, 1, 1], dtype=float)
+    for name, e, e1, e2 in caps:
+        rho = np.array([0.0, 0.5 * a, a])
+        cap = R * e + rho[:, None, None] * (_CIRCLE[None, :, 0, None] * e1 + _CIRCLE[None, :, 1, None] * e2)
+        parts.append(NurbsSurface((2, 2), (knots, _CIRCLE_KNOTS), cap + c, np.outer(np.ones(3), _CIRCLE_W), name))
+    return Model(parts=parts, source="generator:torus_arc")
+
+
 def _renamed(part: NurbsSurface, name: str) -> NurbsSurface:
     return NurbsSurface(part.degrees, part.knots, part.grid, part.weights, name)
 
@@ -378,6 +438,26 @@ class TubeSource(GeometrySource):
         return tube(c["inner"], c["outer"], c["height"], c["center"])
 
 
+class TorusArcSource(GeometrySource):
+    """A curved beam: a ring-torus arc about the z axis (rational biquadratic side patch) with two flat disk caps."""
+
+    type = "torus_arc"
+    params = {
+        "major": Param("number", "radius of the arc of the tube's centre line (about the z axis)", default=1.0,
+                       unit=_LEN, exclusive_minimum=0),
+        "minor": Param("number", "radius of the tube's circular section (below the major radius)", default=0.05,
+                       unit=_LEN, exclusive_minimum=0),
+        "angle": Param("number", "angle of the arc from the plane y = 0, counter-clockwise about z",
+                       default=90.0, unit="degree", exclusive_minimum=0, exclusive_maximum=360),
+        "center": _CENTER,
+    }
+
+    @_at_geometry
+    def load(self) -> Model:
+        c = self.config
+        return torus_arc(c["major"], c["minor"], c["angle"], c["center"])
+
+
 class CreatureSource(GeometrySource):
     """A body with legs: a split sphere and closed cylinders radiating from it, overlapping, not joined."""
 
@@ -457,4 +537,4 @@ class SlabBeamSource(GeometrySource):
 
 
 GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, TubeSource, BoxSource, SlabBeamSource,
-                     CreatureSource)
+                     CreatureSource, TorusArcSource)

@@ -1,11 +1,18 @@
 """The FEM peer on curved solids: quadratic tetrahedra on curved gmsh meshes (scikit-fem).
 
-A cylinder or hollow tube cantilever (radius R, inner radius R_i for a tube, length L along z, centred at
-the origin, clamped on the face z = -L/2, gravity along -y) is meshed by gmsh (OpenCASCADE kernel, element size ``h``,
-second-order elements, so the tetrahedra follow the curved wall) and solved with quadratic
-(P2) vector elements on that isoparametric mesh, linear isotropic elasticity. The answer is the
-quantity smem's ``end_deflection`` measure gives: the area mean of ``-u_y`` over the free end face,
-and the first eigenfrequency (shift-invert Lanczos about 0). Timed by stage, the meshing included.
+Two cantilevers, each meshed by gmsh (OpenCASCADE kernel, element size ``h``, second-order elements, so the
+tetrahedra follow the curved wall) and solved with quadratic (P2) vector elements on that isoparametric mesh,
+linear isotropic elasticity:
+
+- a cylinder or hollow tube (radius R, inner radius R_i for a tube, length L along z, centred at the origin,
+  clamped on the face z = -L/2, gravity along -y): :func:`solve_cylinder`;
+- a curved beam, the ring-torus arc of :func:`smem_plugins.geometry.generators.torus_arc` (centre line
+  ``R (cos t, sin t, 0)``, t from 0 to the arc's angle, tube radius a, clamped on its end face in the plane
+  y = 0, gravity along -z, perpendicular to the arc's plane): :func:`solve_torus_arc`.
+
+The answer is the quantity smem's ``end_deflection`` measure gives: the area mean over the free end face of
+the displacement along the gravity, and the first eigenfrequency (shift-invert Lanczos about 0). Timed by
+stage, the meshing included.
 
 gmsh and scikit-fem are the optional dependency ``smem[bench]``.
 """
@@ -35,7 +42,8 @@ def _libs():
 @dataclass
 class SolidResult:
     """One P2 solve of a curved solid: element size h [m], tetrahedra, dofs (scalar unknowns),
-    end_deflection [m] (area mean of -u_y over the free end), first_frequency [Hz] or None,
+    end_deflection [m] (area mean over the free end of the displacement along the gravity), first_frequency [Hz]
+    or None,
     volume [m^3] of the mesh, seconds per stage (mesh, assembly, factor, static_solve, eigen_solve; static)."""
 
     h: float
@@ -47,27 +55,23 @@ class SolidResult:
     seconds: dict = field(default_factory=dict)
 
 
-def cylinder_mesh(radius: float, length: float, h: float, inner: float = 0.0):
-    """Second-order tetrahedral skfem mesh (MeshTet2) of the cylinder along z centred at the origin (a hollow
-    tube of inner radius ``inner`` when it is > 0)."""
+def _mesh(build, h: float):
+    """Second-order tetrahedral skfem mesh (MeshTet2) of the OCC solid that ``build(gmsh)`` adds, size ``h``."""
     gmsh, meshio, _ = _libs()
     from skfem.io.meshio import from_meshio
 
     gmsh.initialize(["gmsh", "-nt", "1"])
     try:
         gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.add("cylinder")
-        outer = gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, radius)
-        if inner > 0:
-            hole = gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, inner)
-            gmsh.model.occ.cut([(3, outer)], [(3, hole)])
+        gmsh.model.add("solid")
+        build(gmsh)
         gmsh.model.occ.synchronize()
         gmsh.option.setNumber("Mesh.MeshSizeMax", h)
         gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * h)
         gmsh.model.mesh.generate(3)
         gmsh.model.mesh.setOrder(2)
         with tempfile.TemporaryDirectory() as tmp:
-            path = os.path.join(tmp, "cylinder.msh")
+            path = os.path.join(tmp, "solid.msh")
             gmsh.write(path)
             m = meshio.read(path)
     finally:
@@ -75,32 +79,51 @@ def cylinder_mesh(radius: float, length: float, h: float, inner: float = 0.0):
     return from_meshio(meshio.Mesh(m.points, [c for c in m.cells if c.type == "tetra10"]))
 
 
-def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_ratio: float, density: float,
-                   gravity: float, h: float, *, modal: bool = True, inner: float = 0.0) -> SolidResult:
-    """The clamped cylinder (a tube with ``inner`` > 0) under gravity with P2 tetrahedra of size ``h``; see the
-    module docstring."""
+def cylinder_mesh(radius: float, length: float, h: float, inner: float = 0.0):
+    """Second-order tetrahedral skfem mesh (MeshTet2) of the cylinder along z centred at the origin (a hollow
+    tube of inner radius ``inner`` when it is > 0)."""
+    def build(gmsh):
+        outer = gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, radius)
+        if inner > 0:
+            hole = gmsh.model.occ.addCylinder(0.0, 0.0, -0.5 * length, 0.0, 0.0, length, inner)
+            gmsh.model.occ.cut([(3, outer)], [(3, hole)])
+
+    return _mesh(build, h)
+
+
+def torus_arc_mesh(major: float, minor: float, angle: float, h: float):
+    """Second-order tetrahedral skfem mesh (MeshTet2) of the ring-torus arc about z from azimuth 0 to ``angle``
+    [degrees] (OCC's torus with an angular opening starts at the plane y = 0)."""
+    return _mesh(lambda gmsh: gmsh.model.occ.addTorus(0.0, 0.0, 0.0, major, minor, angle=np.radians(angle)), h)
+
+
+def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: float, poisson_ratio: float,
+           density: float, h: float, modal: bool, mesh_seconds: float) -> SolidResult:
+    """P2 solve on ``mesh``: clamped where ``clamped_at(x)`` (x: (3, n) points) holds, loaded by the gravity
+    (3,) [m/s^2]; the end deflection is the area mean over the facets where ``free_end_at(x)`` holds of u along
+    the gravity's direction."""
     _, _, skfem = _libs()
     from skfem.helpers import dot
     from skfem.models.elasticity import lame_parameters, linear_elasticity
 
-    sec: dict[str, float] = {}
+    sec: dict[str, float] = {"mesh": mesh_seconds}
     t0 = time.perf_counter()
-    mesh = cylinder_mesh(radius, length, h, inner)
     vec = skfem.ElementVector(skfem.ElementTetP2())
     # the mapping is quadratic, so the integrands are rational: order 4 is exact for the straight tets and
     # converges with h on the curved ones
     basis = skfem.Basis(mesh, vec, intorder=4)
-    sec["mesh"] = time.perf_counter() - t0
+    sec["mesh"] += time.perf_counter() - t0
+    g = np.asarray(gravity, dtype=float)
 
     t0 = time.perf_counter()
     K = skfem.asm(linear_elasticity(*lame_parameters(youngs_modulus, poisson_ratio)), basis)
 
     @skfem.LinearForm
     def weight(v, w):
-        return -density * gravity * v[1]
+        return density * (g[0] * v[0] + g[1] * v[1] + g[2] * v[2])
 
     f = skfem.asm(weight, basis)
-    clamped = basis.get_dofs(lambda x: x[2] < -0.5 * length + 1e-9 * length).all()
+    clamped = basis.get_dofs(clamped_at).all()
     free = basis.complement_dofs(clamped)
     Kf = K[free][:, free].tocsc()
     sec["assembly"] = time.perf_counter() - t0
@@ -113,14 +136,16 @@ def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_
     u[free] = lu.solve(f[free])
     sec["static_solve"] = time.perf_counter() - t0
 
-    facets = mesh.facets_satisfying(lambda x: x[2] > 0.5 * length - 1e-9 * length)
+    down = g / np.linalg.norm(g)
+    facets = mesh.facets_satisfying(free_end_at)
     fb = skfem.FacetBasis(mesh, vec, facets=facets, intorder=4)
-    uy = skfem.Functional(lambda w: w["u"][1]).assemble(fb, u=fb.interpolate(u))
+    along = skfem.Functional(lambda w: dot(w["u"], down[:, None, None] + 0.0 * w["u"])).assemble(
+        fb, u=fb.interpolate(u))
     area = skfem.Functional(lambda w: 1.0 + 0.0 * w.x[0]).assemble(fb)
     volume = skfem.Functional(lambda w: 1.0 + 0.0 * w.x[0]).assemble(skfem.Basis(mesh, skfem.ElementTetP1(),
                                                                                    intorder=4))
     res = SolidResult(h=float(h), tetrahedra=int(mesh.t.shape[1]), dofs=int(K.shape[0]),
-                      end_deflection=float(-uy / area), volume=float(volume))
+                      end_deflection=float(along / area), volume=float(volume))
     if modal:
         @skfem.BilinearForm
         def mass(a, b, w):
@@ -132,3 +157,36 @@ def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_
     sec["static"] = sec["mesh"] + sec["assembly"] + sec["factor"] + sec["static_solve"]
     res.seconds = sec
     return res
+
+
+def solve_cylinder(radius: float, length: float, youngs_modulus: float, poisson_ratio: float, density: float,
+                   gravity: float, h: float, *, modal: bool = True, inner: float = 0.0) -> SolidResult:
+    """The clamped cylinder (a tube with ``inner`` > 0) under gravity |g| [m/s^2] along -y with P2 tetrahedra of
+    size ``h``; see the module docstring."""
+    t0 = time.perf_counter()
+    mesh = cylinder_mesh(radius, length, h, inner)
+    tol = 1e-9 * length
+    return _solve(mesh, lambda x: x[2] < -0.5 * length + tol, lambda x: x[2] > 0.5 * length - tol,
+                  np.array([0.0, -float(gravity), 0.0]), youngs_modulus, poisson_ratio, density, h, modal,
+                  time.perf_counter() - t0)
+
+
+def solve_torus_arc(major: float, minor: float, angle: float, youngs_modulus: float, poisson_ratio: float,
+                    density: float, gravity: float, h: float, *, modal: bool = True) -> SolidResult:
+    """The ring-torus arc (azimuth 0 to ``angle`` [degrees] about z; radii ``major`` > ``minor`` [m]) clamped on
+    its face in the plane y = 0, under gravity |g| [m/s^2] along -z, with P2 tetrahedra of size ``h``; the free
+    end face is the one at azimuth ``angle``. See the module docstring."""
+    t0 = time.perf_counter()
+    mesh = torus_arc_mesh(major, minor, angle, h)
+    t1 = np.radians(angle)
+    normal = np.array([-np.sin(t1), np.cos(t1)])  # of the end face's plane, in xy
+    tol = 1e-9 * major
+
+    def at_end(x):
+        return np.abs(normal[0] * x[0] + normal[1] * x[1]) < tol
+
+    def at_start(x):
+        return (np.abs(x[1]) < tol) & (x[0] > 0)
+
+    return _solve(mesh, at_start, at_end, np.array([0.0, 0.0, -float(gravity)]), youngs_modulus, poisson_ratio,
+                  density, h, modal, time.perf_counter() - t0)

@@ -173,28 +173,43 @@ def _time_steps(art: dict, steps: int, step_repeats: int) -> dict:
 
 # ---------------------------------------------------------------------- peers
 def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
-    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder or tube (:mod:`.fem_solids`), one row per
-    element size ``spec["sizes"]`` [m], and the Richardson extrapolation of each answer in the size."""
+    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder, tube or torus arc (:mod:`.fem_solids`),
+    one row per element size ``spec["sizes"]`` [m], and the Richardson extrapolation of each answer in the size."""
     from . import fem_peer, fem_solids
 
     geo = suite.scene.get("geometry") or {}
-    if geo.get("type") not in ("cylinder", "tube"):
-        raise SmemError("peer problem 'cylinder' needs a cylinder or tube geometry in the base scene, got "
-                        f"{geo.get('type')!r}")
-    tube = geo.get("type") == "tube"
-    radius = float(geo.get("outer", 0.5) if tube else geo.get("radius", 0.5))
-    inner = float(geo.get("inner", 0.4)) if tube else 0.0
+    kind = geo.get("type")
+    wanted = ("torus_arc",) if spec.get("problem") == "torus_arc" else ("cylinder", "tube")
+    if kind not in wanted:
+        raise SmemError(f"{suite.source}: peer problem {spec.get('problem')!r} needs a {' or '.join(wanted)} geometry "
+                        f"in the base scene, got {kind!r}")
     mats = suite.scene.get("materials") or [{}]
     mat = mats[0]
-    g = float(np.linalg.norm((suite.scene.get("loads") or [{}])[0].get("acceleration", [0.0, -9.8, 0.0])))
+    acc = np.asarray((suite.scene.get("loads") or [{}])[0].get("acceleration", [0.0, -9.8, 0.0]), dtype=float)
+    g = float(np.linalg.norm(acc))
+    down = np.array([0.0, 0.0, -1.0]) if kind == "torus_arc" else np.array([0.0, -1.0, 0.0])
+    if not np.allclose(acc, g * down, rtol=0.0, atol=1e-12 * max(g, 1.0)):
+        raise SmemError(f"{suite.source}: the curved P2 peer of a {kind} solves gravity along {down.tolist()}; the base "
+                        f"scene's first load has acceleration {acc.tolist()}")
+    material = (float(mat["youngs_modulus"]), float(mat["poisson_ratio"]), float(mat["density"]), g)
+    if kind == "torus_arc":
+        def solve(h):
+            return fem_solids.solve_torus_arc(float(geo.get("major", 1.0)), float(geo.get("minor", 0.05)),
+                                              float(geo.get("angle", 90.0)), *material, h,
+                                              modal=bool(spec.get("modal", True)))
+    else:
+        tube = kind == "tube"
+        radius = float(geo.get("outer", 0.5) if tube else geo.get("radius", 0.5))
+        inner = float(geo.get("inner", 0.4)) if tube else 0.0
+
+        def solve(h):
+            return fem_solids.solve_cylinder(radius, float(geo.get("height", 1.0)), *material, h,
+                                             modal=bool(spec.get("modal", True)), inner=inner)
     series = "FEM P2 curved"
     rows, answers, sizes = [], {}, []
     for h in spec["sizes"]:
         with PeakMemory() as mem:
-            res = fem_solids.solve_cylinder(radius, float(geo.get("height", 1.0)),
-                                            float(mat["youngs_modulus"]), float(mat["poisson_ratio"]),
-                                            float(mat["density"]), g, float(h), modal=bool(spec.get("modal", True)),
-                                            inner=inner)
+            res = solve(float(h))
         secs = dict(res.seconds)
         secs["total"] = secs.get("static", 0.0) + secs.get("eigen_solve", 0.0)
         values = {"end_deflection": res.end_deflection, "first_frequency": res.first_frequency,
@@ -226,7 +241,7 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
     for spec in suite.get("peers"):
         element = spec["element"]
         problem = spec.get("problem", "cantilever")
-        if problem == "cylinder":
+        if problem in ("cylinder", "torus_arc"):
             row_list, ex = _cylinder_peer(suite, spec)
             rows += row_list
             extrap.update(ex)

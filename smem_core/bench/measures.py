@@ -79,7 +79,7 @@ MEASURES: dict[str, Measure] = {
                 _weights),
         Measure("tip_deflection", "mechanics", "static tip deflection of a cantilever under gravity [m]",
                 _mechanics("tip_deflection")),
-        Measure("end_deflection", "mechanics", "static deflection of a cantilever's free end face under gravity, "
+        Measure("end_deflection", "mechanics", "static deflection of a cantilever's free end face along the gravity, "
                 "area mean [m]", _mechanics("end_deflection")),
         Measure("first_frequency", "mechanics", "first eigenfrequency of the pinned model [Hz]",
                 _mechanics("first_frequency")),

@@ -10,9 +10,10 @@ units, materials, loads and conditions of the scene apply), timed as
   integrator is static (``quasi_static``) is solved with it, all its load
   steps (timed ``static_solve``); any other scene by one linear solve
   ``K u = f`` at the rest state (small strain).
-- ``end_deflection`` [m]: the area mean of ``-u_y`` over the free end face (the surface samples in the
-  plane of the model's far end along its longest axis), solved like ``tip_deflection``; for any cantilever
-  whatever its section (the curved-model study's measure, and the curved FEM peer's).
+- ``end_deflection`` [m]: the area mean over the free end face of the displacement along the gravity
+  (the surface samples of the flat parts free of the pin farthest from it, and of those in their plane),
+  solved like ``tip_deflection``; for any cantilever whatever its section or the curve of its axis (the
+  curved-model study's measure, and the curved FEM peer's).
 - ``first_frequency`` [Hz]: the lowest root of ``det(K - omega^2 M) = 0`` on the
   free DOFs at the rest state (shift-invert Lanczos, ``eigsh`` about 0, on a
   dense Cholesky or sparse LU factor of K; timed ``eigen_solve``). The error
@@ -122,19 +123,47 @@ class Mechanics:
         return out
 
     def _end_deflection(self, q: np.ndarray) -> float:
-        """Area mean of ``-u_y`` [m] over the surface samples in the plane of the model's far end along its
-        longest axis (the free end face of a cantilever clamped at the near end), from the surface ``J q``."""
+        """Area mean [m] over the free end face of the displacement along the gravity, from the surface ``J q``.
+
+        The free end face: the flat parts holding no pinned control point, the one farthest from the pinned
+        control points, and those in its plane (a cantilever's end cap, whatever the beam's shape; the caps of
+        a cylinder along z, of a torus arc at its far azimuth). The direction: the scene's gravity (summed;
+        -y without one)."""
         kin = self.kin
-        X = kin.sample_points()
-        box = kin.model.bounding_box()
-        axis = int(np.argmax(box[1] - box[0]))
-        on = np.abs(X[:, axis] - box[1, axis]) <= 1e-9 * float(np.linalg.norm(box[1] - box[0]))
-        if not on.any():
-            raise SmemError("end_deflection: no surface sample lies on the far end of the model along its longest "
-                            "axis; the measure needs a flat end face there")
+        q0 = kin.q0
+        counts = [len(s.points) for s in kin.samples]
+        offsets = kin.model.offsets()
+        fixed = np.ones(3 * kin.n_control_points, dtype=bool)
+        fixed[np.asarray(self.system.free_dofs)] = False
+        held = fixed.reshape(-1, 3).any(axis=1)
+        if not held.any():
+            raise SmemError("end_deflection: no control point is pinned; the measure needs a clamped cantilever "
+                            "(a pin condition on one end)")
+        from ..kinematics.rest import _plane_normal
+
+        size = float(np.linalg.norm(np.ptp(q0, axis=0)))
+        planes = []  # (part, unit normal, offset, centroid) of the flat parts holding no pinned control point
+        for i, part in enumerate(kin.model.parts):
+            n = None if held[offsets[i]:offsets[i + 1]].any() else _plane_normal(part, size)
+            if n is not None:
+                c = q0[offsets[i]:offsets[i + 1]].mean(axis=0)
+                planes.append((i, n, float(n @ c), c))
+        if not planes:
+            raise SmemError("end_deflection: the model has no flat part free of the pin; the measure needs a flat "
+                            "free end face (a cap)")
+        root = q0[held].mean(axis=0)
+        far = max(planes, key=lambda p: float(np.linalg.norm(p[3] - root)))
+        face = [i for i, n, d, _ in planes if abs(abs(float(n @ far[1])) - 1.0) <= 1e-9
+                and abs(float(far[1] @ q0[offsets[i]:offsets[i + 1]].mean(axis=0)) - far[2]) <= 1e-9 * size]
+        on = np.isin(np.repeat(np.arange(len(counts)), counts), face)
+        down = np.zeros(3)
+        for load in self.scene.data.get("loads") or []:
+            if load.get("type") == "gravity":
+                down += np.asarray(load.get("acceleration", [0.0, -9.8, 0.0]), dtype=float)
+        down = down / np.linalg.norm(down) if np.linalg.norm(down) > 0 else np.array([0.0, -1.0, 0.0])
         a = kin.sample_areas()[on]
-        u = (kin.sample_basis() @ (q / self.unit - kin.q0))[on] * self.unit
-        return float(-(a @ u[:, 1]) / a.sum())
+        u = (kin.sample_basis() @ (q / self.unit - q0))[on] * self.unit
+        return float((a @ (u @ down)) / a.sum())
 
     def _first_frequency(self) -> float:
         sysm = self.system

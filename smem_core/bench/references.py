@@ -11,7 +11,7 @@ Analytic references:
   characteristic determinant; the Saint-Venant torsion constant of the
   rectangular section;
 - exact volumes, centroids and inertia tensors of the generated solids
-  (:func:`exact_solid`): sphere, torus, cylinder, box;
+  (:func:`exact_solid`): sphere, torus, torus arc, cylinder, tube, box;
 - the kinematic patch test (:func:`affine_patch_error`): an affine motion of
   the control points must be reproduced exactly by ``x(X)`` and ``F``.
 
@@ -263,6 +263,26 @@ def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.
     return _diag_inertia(V, center, ixx, ixx, 0.5 * (a ** 2 + b ** 2), "tube")
 
 
+def torus_arc(major: float = 1.0, minor: float = 0.05, angle: float = 90.0, center=(0.0, 0.0, 0.0)) -> ExactSolid:
+    """The ring-torus arc about z from azimuth 0 to ``angle`` [degrees] (tube radius a, centre-line radius R):
+    ``V = pi a^2 R t``; with ``D = int r^2 dA = pi a^2 (R^2 + a^2/4)`` and ``D3 = int r^3 dA =
+    pi a^2 R (R^2 + 3 a^2 / 4)`` over the section (r the distance from z), the centroid is
+    ``D (sin t, 1 - cos t, 0) / V`` and the second moments about the axis' origin are
+    ``int x^2 = D3 (t/2 + sin 2t / 4)``, ``int y^2 = D3 (t/2 - sin 2t / 4)``, ``int x y = D3 sin^2 t / 2``,
+    ``int z^2 = t R pi a^4 / 4`` (Pappus-Guldin, polar coordinates)."""
+    R, a, t = float(major), float(minor), math.radians(float(angle))
+    V = math.pi * a * a * R * t
+    D = math.pi * a * a * (R * R + 0.25 * a * a)
+    D3 = math.pi * a * a * R * (R * R + 0.75 * a * a)
+    c = np.array([D * math.sin(t) / V, D * (1.0 - math.cos(t)) / V, 0.0])
+    sxy = D3 * math.sin(t) ** 2 / 2.0
+    S = np.array([[D3 * (t / 2 + math.sin(2 * t) / 4), sxy, 0.0],
+                  [sxy, D3 * (t / 2 - math.sin(2 * t) / 4), 0.0],
+                  [0.0, 0.0, t * R * math.pi * a ** 4 / 4.0]])
+    S -= V * np.outer(c, c)  # about the centroid
+    return ExactSolid("torus_arc", V, c + np.asarray(center, dtype=float), np.trace(S) * np.eye(3) - S)
+
+
 def box(lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0)) -> ExactSolid:
     """Box with sides (a, b, c): ``V = a b c``, ``I_xx = V (b^2 + c^2) / 12`` etc."""
     lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
@@ -284,7 +304,8 @@ def slab_beam(length: float = 1.0, width: float = 0.1, height: float = 0.1, axis
     return ExactSolid("slab_beam", s.volume, s.centroid, s.inertia)
 
 
-_SOLIDS = {"sphere": sphere, "torus": torus, "cylinder": cylinder, "tube": tube, "box": box, "slab_beam": slab_beam}
+_SOLIDS = {"sphere": sphere, "torus": torus, "cylinder": cylinder, "tube": tube, "torus_arc": torus_arc, "box": box,
+           "slab_beam": slab_beam}
 
 
 def exact_solid(geometry: dict) -> ExactSolid:

@@ -269,18 +269,40 @@ def selected(row: dict, where: dict | None) -> bool:
 
 
 def plot(path: Path, rows: list[dict], spec: dict) -> bool:
-    """One plot (see the module docstring); False when no row has both coordinates."""
+    """One plot (see the module docstring); False when no row has both coordinates. With ``panels`` (a list
+    of ``{"x", "xlabel", "pareto", "logx", "title"}``), one panel per entry side by side, sharing the y axis
+    and the plot's other keys (the same rows and series in each: error against DOFs and against time)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    panels = [{**spec, **p} for p in spec["panels"]] if spec.get("panels") else [spec]
+    use = [r for r in rows if r.get("status") == "ok" and (spec.get("peers", True) or r.get("kind") != "peer")
+           and selected(r, spec.get("where"))]
+    fig, axes = plt.subplots(1, len(panels), figsize=(7.0 * len(panels), 5.0), dpi=110, sharey=True,
+                             squeeze=False)
+    drawn = [_panel(ax, use, p) for ax, p in zip(axes[0], panels)]
+    if not any(drawn):
+        plt.close(fig)
+        return False
+    if len(panels) > 1:
+        fig.suptitle(spec.get("title", spec.get("name", "")), fontsize=10)
+        for ax, p in zip(axes[0], spec["panels"]):  # the figure has the plot's title, a panel only its own
+            ax.set_title(p.get("title", ""), fontsize=9)
+        for ax in axes[0][1:]:
+            ax.set_ylabel("")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def _panel(ax, use: list[dict], spec: dict) -> bool:
+    """Draw one panel of :func:`plot` on ``ax``; False when no row has both coordinates."""
     xkey = spec["x"]
     ykeys = spec["y"] if isinstance(spec["y"], list) else [spec["y"]]
     series = spec.get("series")
-    use = [r for r in rows if r.get("status") == "ok" and (spec.get("peers", True) or r.get("kind") != "peer")
-           and selected(r, spec.get("where"))]
-    fig, ax = plt.subplots(figsize=(7.0, 5.0), dpi=110)
     drawn = False
     for yi, ykey in enumerate(ykeys):
         pts = [(r, _number(get(r, xkey)), _number(get(r, ykey))) for r in use]
@@ -310,7 +332,6 @@ def plot(path: Path, rows: list[dict], spec: dict) -> bool:
             ax.scatter(xs[front], ys[front], s=110, facecolors="none", edgecolors="k", linewidths=1.2,
                        label="Pareto front", zorder=5)
     if not drawn:
-        plt.close(fig)
         return False
     if spec.get("logx", True):
         ax.set_xscale("log")
@@ -321,7 +342,4 @@ def plot(path: Path, rows: list[dict], spec: dict) -> bool:
     ax.set_title(spec.get("title", spec.get("name", "")), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
     return True

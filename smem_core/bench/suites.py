@@ -85,8 +85,14 @@ _PLOT_SCHEMA = {
         "xlabel": {"type": "string"},
         "ylabel": {"type": "string"},
         "where": {"type": "object", "additionalProperties": {"type": "array"}},
+        # side-by-side panels sharing the y axis, each its own x (and the plot's other keys where it sets none)
+        "panels": {"type": "array", "minItems": 1, "items": {
+            "type": "object", "additionalProperties": False, "required": ["x"],
+            "properties": {"x": {"type": "string"}, "xlabel": {"type": "string"}, "pareto": {"type": "boolean"},
+                           "logx": {"type": "boolean"}, "title": {"type": "string"}}}},
     },
-    "required": ["x", "y"],
+    "required": ["y"],
+    "anyOf": [{"required": ["x"]}, {"required": ["panels"]}],
 }
 
 _PEER_SCHEMA = {
@@ -95,7 +101,7 @@ _PEER_SCHEMA = {
     "required": ["type", "element"],
     "properties": {
         "type": {"const": "fem"},
-        "problem": {"enum": ["cantilever", "twist", "cylinder"]},
+        "problem": {"enum": ["cantilever", "twist", "cylinder", "torus_arc"]},
         "element": {"enum": ["P1", "P2"]},
         "divisions": {"type": "array", "minItems": 1,
                       "items": {"type": "array", "items": {"type": "integer", "minimum": 1}, "minItems": 3,
@@ -105,8 +111,9 @@ _PEER_SCHEMA = {
         "modal": {"type": "boolean"},
         "extrapolate": {"type": "boolean"},
     },
-    # the box-beam problems take structured divisions, the curved cylinder element sizes (P2 only)
-    "if": {"properties": {"problem": {"const": "cylinder"}}, "required": ["problem"]},
+    # the box-beam problems take structured divisions, the curved solids (cylinder or tube, torus arc) element
+    # sizes (P2 only)
+    "if": {"properties": {"problem": {"enum": ["cylinder", "torus_arc"]}}, "required": ["problem"]},
     "then": {"required": ["sizes"], "properties": {"element": {"const": "P2"}}},
     "else": {"required": ["divisions"]},
 }
