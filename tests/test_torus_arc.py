@@ -155,3 +155,24 @@ def test_the_torus_arc_peer_names_a_gravity_it_does_not_solve():
     suite["scene"]["geometry"] = {"type": "cylinder", "radius": 0.05}
     with pytest.raises(SmemError, match="needs a torus_arc geometry"):
         run_peers(load_suite(suite), make_reference(s.get("reference")))
+
+
+def test_a_plot_with_panels_puts_each_x_beside_the_others(tmp_path):
+    # one PNG per study case: error against DOFs and against time side by side, 7 x 5 inches at 110 dpi each
+    from PIL import Image
+
+    from smem_core.bench import report
+    from smem_core.bench.suites import load_suite
+    from smem_core.errors import SmemError
+
+    rows = [{"kind": "smem", "status": "ok", "point": {}, "sizes": {"dofs": d}, "seconds": {"static": t},
+             "errors": {"end_deflection": e}} for d, t, e in ((300, 0.2, 0.5), (800, 0.8, 0.1))]
+    rows.append({"kind": "peer", "series": "FEM P2 curved", "status": "ok", "point": {}, "sizes": {"dofs": 4000},
+                 "seconds": {"static": 0.6}, "errors": {"end_deflection": 0.006}})
+    spec = {"y": "errors.end_deflection", "panels": [{"x": "sizes.dofs", "pareto": False}, {"x": "seconds.static"}]}
+    assert report.plot(tmp_path / "two.png", rows, spec)
+    assert report.plot(tmp_path / "one.png", rows, {"x": "sizes.dofs", "y": "errors.end_deflection"})
+    assert Image.open(tmp_path / "two.png").size == (1540, 550)
+    assert Image.open(tmp_path / "one.png").size == (770, 550)
+    with pytest.raises(SmemError, match=r"\$.plots.0: .* is not valid under any of the given schemas"):  # x or panels
+        load_suite({"name": "bad", "measures": ["volume"], "plots": [{"y": "errors.volume"}]})
