@@ -189,8 +189,8 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
     g = float(np.linalg.norm(acc))
     down = np.array([0.0, 0.0, -1.0]) if kind == "torus_arc" else np.array([0.0, -1.0, 0.0])
     if not np.allclose(acc, g * down, rtol=0.0, atol=1e-12 * max(g, 1.0)):
-        raise SmemError(f"{suite.source}: the curved P2 peer of a {kind} solves gravity along {down.tolist()}; the base "
-                        f"scene's first load has acceleration {acc.tolist()}")
+        raise SmemError(f"{suite.source}: the curved P2 peer of a {kind} solves gravity along {down.tolist()}; the "
+                        f"base scene's first load has acceleration {acc.tolist()}")
     material = (float(mat["youngs_modulus"]), float(mat["poisson_ratio"]), float(mat["density"]), g)
     if kind == "torus_arc":
         def solve(h):
