@@ -57,6 +57,10 @@ class Registry:
         """Register an external load."""
         self._add("load", cls)
 
+    def add_term(self, cls: type[Stage]) -> None:
+        """Register an energy term (contact, springs, damping: see :mod:`smem_core.stages.term`)."""
+        self._add("term", cls)
+
     def add_writer(self, cls: type[Stage]) -> None:
         """Register an output writer."""
         self._add("writer", cls)

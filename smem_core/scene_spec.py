@@ -41,6 +41,8 @@ SLOTS: tuple[Slot, ...] = (
     Slot("materials", "material", "materials, each assigned to parts", many=True),
     Slot("boundary_conditions", "boundary_condition", "pinned or prescribed control points", many=True),
     Slot("loads", "load", "external forces", many=True),
+    Slot("terms", "term", "energy terms added to elasticity, the coupling error and the loads (contact, "
+         "springs, damping); each is summed by the integrator", many=True),
     Slot("integrator", "integrator", "time integrator or static solver; a scene without one is preprocessed only"),
     Slot("output", "writer", "what a run writes, frame by frame; absent: the run as one USD file, the last "
          "frame as .3dm (its NURBS parts) and previews of the motion (PNG, GIF); [] writes only checkpoints",

@@ -208,8 +208,14 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
             kappa=float(coupling.get("kappa", 1.0)), kappa_mass=float(coupling.get("kappa_mass", 0.1)),
             length=coupling.get("length"), error=coupling.get("error", "blend"),
             kappa_held=float(coupling.get("kappa_held", 1e4)),
+            terms=sc.stages("terms"), load_model=lambda: _scene_model(sc),
         )
     return system, pre
+
+
+def _scene_model(sc: Scene):
+    """The scene's model as its geometry stage loads it (placed and refined; model units)."""
+    return sc.stage("geometry").load()
 
 
 def _require_available(sc: Scene) -> None:
@@ -331,6 +337,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     # from here on the run folder exists and is locked: however the run ends, it gets a summary.json and a status
     writers: list = []
     energies: list[dict] = []
+    term_reports: list[dict] = []
     step_times: list[float] = []
     frame = -1 if last is None else last
     state: State | None = None
@@ -345,10 +352,12 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
         for w in writers:
             w.write_frame(k, st.t, qm)
         extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
-        run.frame_done(k, st.t, {"q": qm, "v": vm, **st.arrays(), **extra})
+        run.frame_done(k, st.t, {"q": qm, "v": vm, **st.arrays(), **extra, **system.terms.lagged_arrays()})
         lam = st.t if integrator.static else 1.0
         e = system.energies(st.q, st.v, lam)
         energies.append({"frame": k, "time": st.t, **e})
+        if system.terms:
+            term_reports.append({"frame": k, "time": st.t, **system.terms.reports(np.asarray(st.q).reshape(-1))})
 
     def diverged(trip, st: State) -> DivergedError:
         when = f"t = {st.t:.6g}" + ("" if integrator.static else " s")
@@ -374,6 +383,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
                 state = State.from_arrays(data)
                 if "monitor_work_abs" in data:
                     monitor.work_abs = float(data["monitor_work_abs"])
+                system.terms.restore_lagged(data)
                 say(f"resuming after frame {last} (step {state.step} of {steps})")
             status, message = "finished", ""
             bar = tqdm(total=steps, initial=min(state.step, steps), unit="step", file=sys.stderr, disable=not show,
@@ -430,6 +440,8 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
         _close(writers)
         summary = _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_times, last, energies,
                            monitor, t_start)
+        if term_reports:
+            summary["terms"] = term_reports
         try:
             run.end(status, message, summary)
         except OSError as exc:  # a full disk: the frames listed in run.json stay valid

@@ -1,4 +1,4 @@
-"""Conformance checks for plugin authors: ``check_material``, ``check_energy``, ``check_integrator``.
+"""Conformance checks for plugin authors: ``check_material``, ``check_energy``, ``check_term``, ``check_integrator``.
 
 Run them from a plugin's own tests::
 
@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from .stages.material import COMMON_MATERIAL_PARAMS, Material
 
-__all__ = ["check_material", "check_energy", "check_integrator", "random_rotations", "random_deformation_gradients",
+__all__ = ["check_material", "check_energy", "check_term", "check_integrator", "random_rotations", "random_deformation_gradients",
            "small_discretisation", "small_system", "make_stage"]
 
 _EPS = np.finfo(float).eps
@@ -326,6 +326,79 @@ def check_energy(energy, q: np.ndarray, *, directions: int = 4, seed: int = 0, h
     rep.raise_if_failed()
 
 
+# ---------------------------------------------------------------------- energy terms
+class _TermAsEnergy:
+    """A bound term seen as an :class:`~smem_core.energies.Energy` (for :func:`check_energy`)."""
+
+    def __init__(self, term):
+        self.term = term
+        self.has_constant_hessian = bool(type(term).constant_hessian)
+
+    def value(self, q):
+        return self.term.value(q)
+
+    def gradient(self, q):
+        return np.asarray(self.term.gradient(q), dtype=float).reshape(-1)
+
+    def hessian(self, q, project=False):
+        return self.term.hessian(q, project)
+
+
+def check_term(cls, config: dict | None = None, *, states: Callable | None = None, model: str = "box",
+               seed: int = 0, rtol: float = 1e-5, h: float | None = None) -> None:
+    """Conformance of an energy term class (:class:`smem_core.stages.Term`) on a small model.
+
+    The term is built from ``config`` (its scene object without ``type``; defaults filled) and bound to
+    :func:`small_system` of ``model``. ``states(system) -> [q (3N,) [m], ...]`` gives the states it is
+    checked at (default: the rest state and two random perturbations of 1 % of the model length); a
+    term that acts only near contact should pass states where it is active. At each state: the term is
+    valid and finite there; gradient and Hessian pass :func:`check_energy` (finite differences,
+    symmetry, the projected Hessian PSD, ``constant_hessian`` honest); ``max_step`` along random
+    directions is in (0, 1] (exactly 1 unless ``bounds_steps``) and every sampled point of the step it
+    allows is valid. Raises ``AssertionError`` listing every failed check.
+    """
+    from .stages.term import Term
+
+    rep = _Report(f"check_term({getattr(cls, '__name__', cls)!r})")
+    if not rep.check(isinstance(cls, type) and issubclass(cls, Term),
+                     f"{cls!r} is not a subclass of smem_core.stages.Term"):
+        rep.raise_if_failed()
+    rep.check(isinstance(cls.type, str) and cls.type.isidentifier(), f"type = {cls.type!r} is not a valid stage name")
+    rep.check(bool(cls.doc()), "the class has no docstring (its first line documents the scene type)")
+    undocumented = [name for name, p in cls.params.items() if not p.doc]
+    rep.check(not undocumented, f"parameters without a doc string: {undocumented}")
+    rep.raise_if_failed()
+    term = cls.from_config(dict(config or {}))
+    system = small_system(model=model, terms=[term])
+    rng = np.random.default_rng(seed)
+    q0 = system.q0.reshape(-1)
+    qs = list(states(system)) if states is not None else \
+        [q0.copy()] + [q0 + 1e-2 * system.length * rng.standard_normal(q0.size) / np.sqrt(q0.size / 3)
+                       for _ in range(2)]
+    rep.check(len(qs) > 0, "states() gave no state")
+    for i, q in enumerate(qs):
+        q = np.asarray(q, dtype=float).reshape(-1)
+        term.begin_step(q, np.zeros_like(q), 0.0, 1e-2)
+        if not rep.check(bool(term.valid(q)) and np.isfinite(term.value(q)),
+                         f"state {i}: the term is not valid (or not finite) there"):
+            continue
+        try:
+            check_energy(_TermAsEnergy(term), q, seed=seed + i, rtol=rtol, h=h)
+        except AssertionError as exc:
+            rep.check(False, f"state {i}: {exc}")
+        for _ in range(3):
+            d = 0.05 * system.length * rng.standard_normal(q.size) / np.sqrt(q.size / 3)
+            a = float(term.max_step(q, d))
+            if not rep.check(0.0 < a <= 1.0, f"state {i}: max_step = {a!r}, not in (0, 1]"):
+                break
+            if not type(term).bounds_steps:
+                rep.check(a == 1.0, f"state {i}: max_step = {a!r} but bounds_steps is False (must be 1)")
+            bad = [s for s in np.linspace(0.0, a, 9) if not term.valid(q + s * d)]
+            rep.check(not bad, f"state {i}: max_step allowed {a:.3g} of a step, but the term is invalid at "
+                               f"{bad[:3]} of it")
+    rep.raise_if_failed()
+
+
 # ---------------------------------------------------------------------- integrators
 #: small models for checks: geometry and quadrature of a scene (fast to preprocess)
 SMALL_MODELS = {
@@ -383,19 +456,22 @@ def make_stage(kind: str, config: dict):
 
 
 def small_system(material: dict | None = None, *, model: str = "box", order: int = 2, loads=(), conditions=(),
-                 kappa: float = 1.0, kappa_mass: float = 0.1):
+                 kappa: float = 1.0, kappa_mass: float = 0.1, terms=()):
     """A :class:`~smem_core.dynamics.MechanicalSystem` on :func:`small_discretisation`.
 
     material: a material scene object (default neo-Hookean, E = 1e5 Pa, nu = 0.3,
-    rho = 1000); loads / conditions: scene objects (dicts) or stage instances.
+    rho = 1000); loads / conditions / terms: scene objects (dicts) or stage instances. Terms that
+    need the model's surfaces get the small model's geometry.
     """
     from .dynamics.system import MechanicalSystem
 
     mat = make_stage("material", material or {"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3})
     ld = [x if not isinstance(x, dict) else make_stage("load", x) for x in loads]
     bc = [x if not isinstance(x, dict) else make_stage("boundary_condition", x) for x in conditions]
+    tm = [x if not isinstance(x, dict) else make_stage("term", x) for x in terms]
     return MechanicalSystem.build(small_discretisation(model, order), [mat], ld, bc, kappa=kappa,
-                                  kappa_mass=kappa_mass)
+                                  kappa_mass=kappa_mass, terms=tm,
+                                  load_model=lambda: make_stage("geometry", SMALL_MODELS[model]["geometry"]).load())
 
 
 def check_integrator(cls, *, steps: int = 8, seed: int = 0, **params) -> None:

@@ -35,7 +35,7 @@ def test_entry_point_plugin_is_discovered_with_its_distribution():
     assert entry.plugin == "example"
     info = {i.name: i for i in host.plugins(registry)}["example"]
     assert info.distribution == "smem-example-plugin" and info.version == "0.1.0"
-    assert info.stages == ["geometry:ellipsoid", "material:mooney_rivlin"] and not info.builtin
+    assert info.stages == ["geometry:ellipsoid", "material:mooney_rivlin", "term:spring_to_point"] and not info.builtin
 
 
 def test_environment_variables_disable_autoload_and_block(monkeypatch):

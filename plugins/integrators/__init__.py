@@ -66,27 +66,37 @@ class LinearlyImplicitEuler(Integrator):
     }
 
     def _mode(self, system) -> str:
-        mode = self.config.get("solver", "auto")
+        mode = self.config["solver"]
         if mode == "auto":
-            return "direct" if system.elastic.has_constant_hessian else "lagged"
+            return "direct" if system.constant_hessian else "lagged"
         return mode
 
-    def step(self, system, state: State) -> State:
-        h = float(self.config["dt"])
+    def setup(self, system, steps: int) -> None:
+        super().setup(system, steps)
+        for i, term in enumerate(system.terms.terms):
+            if type(term).bounds_steps:
+                raise SmemError(
+                    f'$.terms[{i}]: term "{term.type}" bounds the steps a solver may take (e.g. a contact barrier '
+                    "with collision detection), and the linearly implicit Euler takes its one step whole: use "
+                    '"newton_euler" (or "quasi_static"), or a penalty term')
+
+    def step(self, system, state: State, dt: float | None = None) -> State:
+        h = float(self.config["dt"] if dt is None else dt)
         ws = self.workspace(system).data
         n = system.n_dofs
         fd, cd = system.free_dofs, _fixed_dofs(system)
         q = np.asarray(state.q, dtype=float).reshape(-1)
         v = np.asarray(state.v, dtype=float).reshape(-1)
         k1 = state.step + 1
-        t1 = k1 * h
-        constant = system.elastic.has_constant_hessian
+        t1 = k1 * h if dt is None else state.t + h  # a whole number of config steps: no drift
+        constant = system.constant_hessian
         mode = self._mode(system)
+        system.begin_step(q, v, state.t, h)
         try:
             if not constant:
-                system.elastic.evaluate(q, 2)  # psi, P and dP/dF in one launch for this step
+                system.linearise(q, 2)  # psi, P and dP/dF in one launch for this step
             rhs = system.mass_apply(v) - h * system.potential_gradient(q)
-            T = None if constant and mode == "direct" else system.elastic.tangents(q)
+            T = None if constant and mode == "direct" else system.tangents(q)
         except MaterialDomainError as exc:
             raise StepError(k1, str(exc), _INVERTED) from None
         Qc = vc = None
@@ -116,13 +126,11 @@ class LinearlyImplicitEuler(Integrator):
             q1[cd] = Qc
         _finite_or_fail(k1, q1, v1)
         if not constant:
-            # the next step's material evaluation, done now: a step that inverts a point fails here,
-            # before its state is written
-            r = system.elastic.evaluate(q1, 2)
-            if not r.valid.all():
-                bad = np.flatnonzero(~r.valid)
-                raise StepError(k1, f"the step inverted {bad.size} of {r.valid.size} quadrature points (det F <= 0 "
-                                f"where the material is undefined; first points {bad[:5].tolist()})", _INVERTED)
+            system.linearise(q1, 2)  # the next step's material evaluation, done now
+        # a step that inverts a point (or leaves a term's domain) fails here, before its state is written
+        bad = system.invalid(q1) if not constant or system.terms else None
+        if bad is not None:
+            raise StepError(k1, f"the step left the admissible states: {bad}", _INVERTED)
         return State(q=q1.reshape(-1, 3), v=v1.reshape(-1, 3), t=t1, step=k1)
 
     @staticmethod
@@ -142,8 +150,8 @@ class LinearlyImplicitEuler(Integrator):
     def _lagged(self, system, ws, q, h, b, T):
         solver = ws.get("lagged")
         if solver is None:
-            solver = ws["lagged"] = LaggedSolver(max_iterations=int(self.config.get("cg_iterations", 30)),
-                                                 rtol=float(self.config.get("cg_tolerance", 1e-10)),
+            solver = ws["lagged"] = LaggedSolver(max_iterations=int(self.config["cg_iterations"]),
+                                                 rtol=float(self.config["cg_tolerance"]),
                                                  spd="try", what="M + dt^2 K")
         n = system.n_dofs
         fd = system.free_dofs
@@ -178,7 +186,7 @@ def _residual_noise(gradient, x, fd, gf) -> float:
 
 
 def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step, what, singular_advice,
-            line_search=True, project_fallback=True):
+            line_search=True, project_fallback=True, step_bound=None):
     """Minimise ``objective`` over the free DOFs ``fd`` of x (others held), from x.
 
     gradient(x) -> (g full (3N,), scale): scale is the size of the terms summed in g
@@ -186,7 +194,9 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
     tangents PSD-projected when ``project``. With ``project_fallback`` the exact Hessian
     is tried first and the projected one used only where the exact one is not positive
     definite or gives no descent: projecting everywhere turns Newton linear once points
-    are compressed (their tangents are indefinite). Returns ``(x, info)``.
+    are compressed (their tangents are indefinite). ``step_bound(x, dx)``: the largest admissible
+    fraction of a step dx (full DOFs) from x, where the line search starts (None: 1).
+    Returns ``(x, info)``.
     """
     solver = CachedSolver(spd=True, what=f"the Hessian of {what}")
     projected_solver = CachedSolver(spd=True, what=f"the projected Hessian of {what}")
@@ -240,6 +250,13 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
             raise StepError(step, f"{what}: {exc}", _INVERTED) from None
         slope = float(gf @ d)
         alpha = 1.0
+        if step_bound is not None:  # the collision-free fraction of the step
+            dfull = np.zeros_like(x)
+            dfull[fd] = d
+            alpha = min(1.0, float(step_bound(x, dfull)))
+        if not alpha > 0:
+            raise StepError(step, f"{what}: the energy terms allow no step along the Newton direction",
+                            "reduce dt or use more load steps (the surfaces may already touch)")
         accepted = False
         for _ in range(40):
             xt = x.copy()
@@ -277,20 +294,21 @@ class NewtonEuler(Integrator):
         "project_hessian": _PROJECT,
     }
 
-    def step(self, system, state: State) -> State:
-        h = float(self.config["dt"])
+    def step(self, system, state: State, dt: float | None = None) -> State:
+        h = float(self.config["dt"] if dt is None else dt)
         ws = self.workspace(system).data
         fd, cd = system.free_dofs, _fixed_dofs(system)
         q = np.asarray(state.q, dtype=float).reshape(-1)
         v = np.asarray(state.v, dtype=float).reshape(-1)
         k1 = state.step + 1
-        t1 = k1 * h
+        t1 = k1 * h if dt is None else state.t + h  # a whole number of config steps: no drift
+        system.begin_step(q, v, state.t, h)
         pred = q + h * v
         x = pred.copy()
         if cd.size:
             Qc, _ = system.prescribed(t1)
             x[cd] = Qc.reshape(-1)
-        project = bool(self.config.get("project_hessian", True))
+        project = bool(self.config["project_hessian"])
         ih2 = 1.0 / (h * h)
 
         def objective(y):
@@ -298,7 +316,7 @@ class NewtonEuler(Integrator):
             return 0.5 * ih2 * float(d @ system.mass_apply(d)) + system.potential(y)
 
         def gradient(y):
-            system.elastic.evaluate(y, 1)
+            system.linearise(y, 1)
             inert = ih2 * system.mass_apply(y - pred)
             pot = system.potential_gradient(y)
             return inert + pot, float(np.linalg.norm(inert[fd]) + np.linalg.norm(pot[fd])
@@ -320,7 +338,7 @@ class NewtonEuler(Integrator):
         totals["last_predictor_fallback"] = fallback
         x, info = _newton(system, x, fd, objective, gradient, lambda y, p: system.matrix_free(y, ih2, 1.0, p),
                           tol=float(self.config["tolerance"]), max_iter=int(self.config["max_iterations"]), step=k1,
-                          what="backward Euler", project_fallback=project,
+                          what="backward Euler", project_fallback=project, step_bound=system.max_step,
                           singular_advice="reduce dt, or set project_hessian to true (an indefinite Hessian)")
         v1 = (x - q) / h
         _finite_or_fail(k1, x, v1)
@@ -329,11 +347,9 @@ class NewtonEuler(Integrator):
 
 
 def _valid_start(system, x: np.ndarray) -> bool:
-    """Whether Newton can start at x: finite, every point in its material's domain with a finite psi and P."""
-    if not np.all(np.isfinite(x)):
-        return False
-    r = system.elastic.evaluate(x, 1)  # kept: the iteration's first gradient reuses it
-    return bool(r.valid.all() and np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P)))
+    """Whether Newton can start at x: finite, every point in its material's domain with a finite psi and P,
+    every energy term in its domain (the material evaluation is kept: the first gradient reuses it)."""
+    return system.invalid(x) is None
 
 
 def _totals(ws: dict) -> dict:
@@ -374,7 +390,7 @@ class QuasiStatic(Integrator):
         if system.kappa == 0:
             _refuse_unheld_motions(system)
 
-    def step(self, system, state: State) -> State:
+    def step(self, system, state: State, dt: float | None = None) -> State:
         ws = self.workspace(system).data
         steps = int(ws.get("steps") or 0)
         if steps < 1:
@@ -383,13 +399,17 @@ class QuasiStatic(Integrator):
         k1 = state.step + 1
         lam = min(k1 / steps, 1.0)
         x = np.asarray(state.q, dtype=float).reshape(-1).copy()
+        system.begin_step(x, np.zeros_like(x), state.t, None)
         if cd.size:
             Qc, _ = system.prescribed(lam)
             x[cd] = Qc.reshape(-1)
-        project = bool(self.config.get("project_hessian", True))
+        project = bool(self.config["project_hessian"])
+        if not _valid_start(system, x):
+            raise StepError(k1, f"load step {k1} of {steps}: the start of the load step is not admissible "
+                            f"({system.invalid(x)})", "use more load steps; " + _INVERTED)
 
         def gradient(y):
-            system.elastic.evaluate(y, 1)
+            system.linearise(y, 1)
             g = system.potential_gradient(y, lam)
             f = system.external_force(lam)[fd]
             return g, float(np.linalg.norm(g[fd] + f) + np.linalg.norm(f))
@@ -397,7 +417,7 @@ class QuasiStatic(Integrator):
         x, info = _newton(system, x, fd, lambda y: system.potential(y, lam), gradient,
                           lambda y, p: system.matrix_free(y, 0.0, 1.0, p), project_fallback=project,
                           tol=float(self.config["tolerance"]), max_iter=int(self.config["max_iterations"]), step=k1,
-                          what=f"load step {k1} of {steps}",
+                          what=f"load step {k1} of {steps}", step_bound=system.max_step,
                           singular_advice="pin the model so that no rigid motion is left free (a static solve has "
                                           "no inertia to hold it), use more load steps, or set project_hessian")
         _finite_or_fail(k1, x)

@@ -35,6 +35,7 @@ from ..stages.loads import LoadContext
 from .discretisation import Discretisation
 from .energies import ElasticTerm, QuadraticTerm, kron3
 from .materials import assign_materials, point_densities
+from .terms import TermContext, TermSum
 
 #: default error-term coefficients (dimensionless)
 KAPPA = 1.0
@@ -77,6 +78,8 @@ class MechanicalSystem:
     kappa_mass: float
     length: float
     report: dict = field(default_factory=dict)
+    #: the scene's energy terms beyond elasticity, coupling and loads (:mod:`smem_core.stages.term`)
+    terms: TermSum = field(default_factory=lambda: TermSum([], 0))
     _cache: dict = field(default_factory=dict, repr=False)
 
     # ------------------------------------------------------------------ building
@@ -84,15 +87,18 @@ class MechanicalSystem:
     def build(cls, disc: Discretisation, materials: Sequence, loads: Sequence = (), conditions: Sequence = (), *,
               kappa: float = KAPPA, kappa_mass: float = KAPPA_MASS, length: float | None = None,
               error: str = "blend", kappa_held: float = 1e4,
-              where: dict | None = None) -> "MechanicalSystem":
+              where: dict | None = None, terms: Sequence = (),
+              load_model=None) -> "MechanicalSystem":
         """Assemble the system of a discretisation (in model units, ``disc.unit`` metres each).
 
         materials / loads / conditions: stage instances; ``length``: the model length ``l`` in
         model units (default: the bounding-box diagonal). ``where``: JSON paths of the stage
-        lists for messages (defaults ``$.materials``, ``$.loads``, ``$.boundary_conditions``).
+        lists for messages (defaults ``$.materials``, ``$.loads``, ``$.boundary_conditions``, ``$.terms``).
+        terms: the scene's :class:`~smem_core.stages.term.Term` stages, bound here; ``load_model``: a
+        callable returning the model (for terms that need its surfaces).
         """
         where = {"materials": "$.materials", "loads": "$.loads", "boundary_conditions": "$.boundary_conditions",
-                 "coupling": "$.coupling", **(where or {})}
+                 "coupling": "$.coupling", "terms": "$.terms", **(where or {})}
         for name, val in (("kappa", kappa), ("kappa_mass", kappa_mass)):
             if not (np.isfinite(val) and val >= 0):
                 raise SmemError(f"{where['coupling']}.{name}: must be a finite number >= 0, got {val!r}")
@@ -198,10 +204,19 @@ class MechanicalSystem:
                           for m, idx in assignments],
             "external_force_N": f_ext.sum(axis=0).tolist(),
         }
-        return cls(disc=dm, disc_model=disc, unit=unit, assignments=assignments, densities=rho, elastic=elastic,
-                   coupling=coupling, mass_rho=mass_rho, E_gamma=E_gamma, E_mu=E_mu, mass_scalar=mass_scalar,
-                   f_ext=f_ext, prescriptions=prescriptions, fixed=fixed, free=free, gamma=gamma, mu=mu,
-                   kappa=float(kappa), kappa_mass=float(kappa_mass), length=l_m, report=report)
+        system = cls(disc=dm, disc_model=disc, unit=unit, assignments=assignments, densities=rho, elastic=elastic,
+                     coupling=coupling, mass_rho=mass_rho, E_gamma=E_gamma, E_mu=E_mu, mass_scalar=mass_scalar,
+                     f_ext=f_ext, prescriptions=prescriptions, fixed=fixed, free=free, gamma=gamma, mu=mu,
+                     kappa=float(kappa), kappa_mass=float(kappa_mass), length=l_m, report=report,
+                     terms=TermSum(terms, 3 * N))
+        if terms:
+            ctx = TermContext(disc=dm, disc_model=disc, unit=unit, length=l_m, force_scale=system.force_scale,
+                              youngs_modulus=float(E_pt @ v / v.sum()), mass_kg=float(rho @ v), fixed=fixed,
+                              load_model=load_model)
+            for i, term in enumerate(terms):
+                term.bind(ctx, f"{where['terms']}[{i}]")
+            report["terms"] = [t.type for t in terms]
+        return system
 
     # ------------------------------------------------------------------ sizes and DOF maps
     @property
@@ -327,12 +342,19 @@ class MechanicalSystem:
         e = self.elastic.value(q)
         if not np.isfinite(e):
             return float("inf")
+        if self.terms:
+            e += self.terms.value(q)
+            if not np.isfinite(e):
+                return float("inf")
         return e + self.coupling.value(q) - float(self.external_force(load_factor) @ (q - self.q0.reshape(-1)))
 
     def potential_gradient(self, q: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
         """``dV/dq`` (3N,): internal minus external forces."""
         q = np.asarray(q, dtype=float).reshape(-1)
-        return self.elastic.gradient(q) + self.coupling.gradient(q) - self.external_force(load_factor)
+        g = self.elastic.gradient(q) + self.coupling.gradient(q) - self.external_force(load_factor)
+        if self.terms:
+            g += self.terms.gradient(q)
+        return g
 
     def energies(self, q: np.ndarray, v: np.ndarray, load_factor: float = 1.0) -> dict:
         """``kinetic``, ``elastic``, ``coupling``, ``external`` (``-f^T (q - q0)``) and ``total`` [J]."""
@@ -340,6 +362,8 @@ class MechanicalSystem:
         el = self.elastic.value(q)
         out = {"kinetic": self.kinetic_energy(v), "elastic": el, "coupling": self.coupling.value(q),
                "external": -float(self.external_force(load_factor) @ (q - self.q0.reshape(-1)))}
+        if self.terms:
+            out.update(self.terms.values(q))
         out["total"] = float(sum(out.values()))
         return out
 
@@ -357,7 +381,7 @@ class MechanicalSystem:
         """Reduced stiffness ``K_ff`` (elastic Hessian plus ``2 E_gamma (x) I3``) at q: a dense array
         when :attr:`dense`, else CSR. Constant stiffness (linear materials) is computed once."""
         constant = self.elastic.has_constant_hessian
-        key = ("K_free", bool(project))
+        key = ("K_free", bool(project))  # the built-in terms only: the scene's terms are added by matrix_free
         if constant and key in self._cache:
             return self._cache[key]
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -375,11 +399,18 @@ class MechanicalSystem:
         """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR, see :meth:`stiffness_free`)."""
         K = self.stiffness_free(q, project)
         Ms = self._scalar_free("mass_scalar")
+        H = None
+        if self.terms and b:
+            fd = self.free_dofs
+            H = self.terms.hessian(np.asarray(q, dtype=float).reshape(-1), project)[fd][:, fd]
         if self.dense:
             A = b * K
             _add_kron(A, Ms, a)
+            if H is not None:
+                A += b * H.toarray()
             return A
-        return sp.csr_matrix(b * K + a * kron3(Ms))
+        out = b * K + a * kron3(Ms)
+        return sp.csr_matrix(out if H is None else out + b * H)
 
     def apply_full(self, q: np.ndarray, x: np.ndarray, a: float, b: float, project: bool = False,
                    tangents: np.ndarray | None = None) -> np.ndarray:
@@ -388,7 +419,65 @@ class MechanicalSystem:
         out = np.asarray(self._scalar_combination(a, b) @ x.reshape(-1, 3)).reshape(-1)
         if b:
             out += b * self.elastic.apply_hessian(q, x, project, tangents)
+            if self.terms:
+                out += b * (self.terms_hessian(q, project) @ x)
         return out
+
+    def terms_hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
+        """(3N, 3N) Hessian of the scene's terms at q, kept for the last (q, project) (a CG solve applies it
+        many times at one q)."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        kept = self._cache.get("terms_hessian")
+        if kept is not None and kept[1] == project and np.array_equal(kept[0], q):
+            return kept[2]
+        H = self.terms.hessian(q, project)
+        self._cache["terms_hessian"] = (q.copy(), project, H)
+        return H
+
+    # ------------------------------------------------------------------ what the integrators ask
+    @property
+    def constant_hessian(self) -> bool:
+        """True when ``K`` does not depend on q (linear materials and constant-Hessian terms only)."""
+        return self.elastic.has_constant_hessian and self.terms.constant_hessian
+
+    def begin_step(self, q: np.ndarray, v: np.ndarray, t: float, dt: float | None) -> None:
+        """Tell the terms a step starts at q, v (flat) and time t (``dt`` None: a static load step)."""
+        if self.terms:
+            self.terms.begin_step(np.asarray(q, dtype=float).reshape(-1), np.asarray(v, dtype=float).reshape(-1),
+                                  float(t), dt)
+
+    def linearise(self, q: np.ndarray, order: int = 2) -> None:
+        """Evaluate the materials at q up to ``order`` (0: psi, 1: P, 2: dP/dF) in one launch; what
+        follows at the same q reuses it."""
+        self.elastic.evaluate(np.asarray(q, dtype=float).reshape(-1), order)
+
+    def tangents(self, q: np.ndarray):
+        """The linearisation at q for repeated :meth:`apply_full` (raises MaterialDomainError where a point is
+        inverted)."""
+        return self.elastic.tangents(np.asarray(q, dtype=float).reshape(-1))
+
+    def invalid(self, q: np.ndarray) -> str | None:
+        """None where q is admissible; else why not (inverted points, a term outside its domain)."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(q)):
+            return "the positions are not finite"
+        r = self.elastic.evaluate(q, 1)
+        if not r.valid.all():
+            bad = np.flatnonzero(~r.valid)
+            return (f"{bad.size} of {r.valid.size} quadrature points are inverted (det F <= 0 where the material "
+                    f"is undefined; first points {bad[:5].tolist()})")
+        if not (np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P))):
+            return "the material energy or stress is not finite"
+        for i, term in enumerate(self.terms.terms):
+            if not term.valid(q):
+                return f"$.terms[{i}] ({term.type}) is outside its domain (e.g. surfaces in contact or crossed)"
+        return None
+
+    def max_step(self, q: np.ndarray, dq: np.ndarray) -> float:
+        """The largest fraction in (0, 1] of the step dq from q that the terms allow (collision-free)."""
+        if not self.terms.bounds_steps:
+            return 1.0
+        return self.terms.max_step(np.asarray(q, dtype=float).reshape(-1), np.asarray(dq, dtype=float).reshape(-1))
 
     def _scalar_combination(self, a: float, b: float):
         """``a (M_rho + 2 E_mu) + 2 b E_gamma`` (N, N), the constant scalar part of ``a M + b K``: one

@@ -7,6 +7,7 @@ from .loads import Load
 from .material import Material
 from .origins import OriginStrategy
 from .quadrature import QuadratureRule
+from .term import Term
 from .weighting import WeightingScheme
 from .writer import Writer
 
@@ -20,6 +21,7 @@ KINDS: dict[str, type[Stage]] = {
     "integrator": Integrator,
     "boundary_condition": BoundaryCondition,
     "load": Load,
+    "term": Term,
     "writer": Writer,
 }
 

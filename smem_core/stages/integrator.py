@@ -97,8 +97,9 @@ class Integrator(Stage):
             ws = store[system] = Workspace()
         return ws
 
-    def step(self, system: "MechanicalSystem", state: State) -> State:
-        """The state one step later; raises :class:`StepError` when the step cannot be taken."""
+    def step(self, system: "MechanicalSystem", state: State, dt: float | None = None) -> State:
+        """The state one step of ``dt`` [s] later (None: the configured ``dt``; a static solver takes its
+        next load step); raises :class:`StepError` when the step cannot be taken."""
         raise NotImplementedError(f'integrator "{self.type}" does not implement step')
 
     def info(self, system: "MechanicalSystem") -> dict:
