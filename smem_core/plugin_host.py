@@ -30,6 +30,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "smem_plugins.integrators",
     "smem_plugins.conditions",
     "smem_plugins.loads",
+    "smem_plugins.contact",
     "smem_plugins.writers",
 )
 ENTRY_POINT_GROUP = "smem"

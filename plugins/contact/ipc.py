@@ -1,0 +1,203 @@
+"""Contact that never penetrates: the IPC barrier of IPC Toolkit (``ipctk``) on the model's tessellation.
+
+The contact surface's vertices are a fixed sparse linear map of the control
+points, ``x = B q`` (:mod:`.surface`); IPC Toolkit takes B as the collision
+mesh's displacement map, so its barrier gradient and Hessian come back in
+control-point DOFs. The energy is ``kappa sum_c a_c b(d_c)`` over the
+vertex-plane and (with ``self_contact``) surface-surface pairs c closer than
+``dhat``, with IPC's log barrier b, area weights a_c [m^2] and the barrier
+stiffness kappa [J/m^6], set from a contact pressure (by default a tenth of the
+Young's modulus) so that the surfaces then stay ``dhat / 10`` apart, and
+doubled (IPC's adaptive rule) while the distance keeps falling below 1e-9 of
+the model length. Continuous
+collision detection bounds every line-search step, so no iterate crosses a
+surface. Parts of the surface closer than ``self_exclusion`` at rest (the
+shared rims of adjacent patches) never collide with each other.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from smem_core.errors import SmemError
+from smem_core.params import Param
+from smem_core.stages import Term
+
+from .surface import PLANES_PARAM, RESOLUTION_PARAM, contact_surface, planes_of
+
+
+def _ipctk():
+    try:
+        import ipctk
+    except ImportError as exc:  # pragma: no cover - ipctk is a core dependency
+        raise SmemError(f'term "ipc" needs IPC Toolkit: pip install ipctk ({exc})') from None
+    return ipctk
+
+
+class IpcContact(Term):
+    """IPC barrier contact with static planes and (optionally) the model itself; never penetrates."""
+
+    type = "ipc"
+    bounds_steps = True
+    params = {
+        "planes": PLANES_PARAM,
+        "self_contact": Param("boolean", "also keep the model's surface from passing through itself", default=True),
+        "dhat": Param("json", "distance at which the barrier starts; null: 1e-3 of the model length",
+                      unit="model length", default=None, schema={"type": ["number", "null"], "exclusiveMinimum": 0}),
+        "pressure": Param("json", "the contact pressure at which the barrier holds surfaces dhat/10 apart (it sets "
+                          "the barrier stiffness; lower pressures leave a wider gap, up to dhat); null: 0.1 E (E the "
+                          "mean Young's modulus)", unit="Pa", default=None,
+                          schema={"type": ["number", "null"], "exclusiveMinimum": 0}),
+        "adaptive": Param("boolean", "double the barrier stiffness (up to 1e4 times) while the distance keeps "
+                          "falling below 1e-9 of the model length (IPC's rule)", default=True),
+        "self_exclusion": Param("json", "surface points closer than this at rest never collide with each other "
+                                "(null: twice the longest tessellation edge plus dhat)", unit="model length",
+                                default=None, schema={"type": ["number", "null"], "minimum": 0}),
+        "resolution": RESOLUTION_PARAM,
+    }
+
+    # ------------------------------------------------------------------ setup
+    def bind(self, ctx, where):
+        super().bind(ctx, where)
+        ipctk = _ipctk()
+        self.where = where
+        self.planes = planes_of(self.config["planes"], ctx.unit, where)
+        s = self.surface = contact_surface(ctx, self.config["resolution"], where)
+        self.dhat = float(1e-3 * ctx.length if self.config["dhat"] is None else self.config["dhat"] * ctx.unit)
+        faces = np.asfortranarray(s.triangles, dtype=np.int32)
+        edges = np.asfortranarray(ipctk.edges(faces), dtype=np.int32)
+        mesh = ipctk.CollisionMesh(np.asfortranarray(s.rest), edges, faces, sp.csc_matrix(s.basis))
+        mesh.planes = [ipctk.Hyperplane(n, p) for p, n in self.planes]
+        if self.config["self_contact"]:
+            r = self.config["self_exclusion"]
+            r = 2.0 * s.edge_length + self.dhat if r is None else float(r) * ctx.unit
+            pairs = cKDTree(s.rest).query_pairs(r, output_type="ndarray")
+            mesh.can_collide = ipctk.make_sparse_filter({(int(i), int(j)): False for i, j in pairs}, True)
+        else:
+            mesh.can_collide = ipctk.make_vertex_patches_filter(np.zeros(s.rest.shape[0], dtype=np.int32))
+        self.mesh = mesh
+        self.barrier = ipctk.BarrierPotential(self.dhat, 1.0)
+        p = self.config["pressure"]
+        self.pressure = float(0.1 * ctx.youngs_modulus if p is None else p)
+        self.adaptive = bool(self.config["adaptive"])
+        self.kappa = self.kappa_max = None
+        self.prev_distance = None
+        self._kept = None
+        bad = self.invalid(ctx.q0)
+        if bad:
+            raise SmemError(f"{where}: the model at rest {bad}; move the planes (or the model), or set "
+                            "self_contact to false for a model whose parts overlap")
+
+    def _collisions(self, q):
+        """The vertices and the collision set at q (kept for the last q)."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if self._kept is not None and np.array_equal(self._kept[0], q):
+            return self._kept[1], self._kept[2]
+        ipctk = _ipctk()
+        V = np.asfortranarray(self.surface.vertices(q))
+        cand = ipctk.Candidates()
+        cand.build(self.mesh, V, self.dhat)
+        col = ipctk.NormalCollisions()
+        col.use_area_weighting = True
+        col.build(cand, self.mesh, V, self.dhat)
+        self._kept = (q.copy(), V, col)
+        return V, col
+
+    def invalid(self, q) -> str | None:
+        """None where q is admissible; else what is wrong (a vertex on or below a plane, the surface crossed)."""
+        V = self.surface.vertices(q)
+        for i, (p, n) in enumerate(self.planes):
+            s = (V - p) @ n
+            if s.min() <= 0:
+                return f"has {int(np.sum(s <= 0))} surface points on or behind planes[{i}]"
+        if self.config["self_contact"] and _ipctk().has_intersections(self.mesh, np.asfortranarray(V)):
+            return "has a surface that passes through itself (or parts that overlap)"
+        return None
+
+    def min_distance(self, q) -> float:
+        """The smallest distance [m] of any pair closer than dhat (inf when there is none)."""
+        V, col = self._collisions(q)
+        return float(np.sqrt(col.compute_minimum_distance(self.mesh, V))) if len(col) else float("inf")
+
+    # ------------------------------------------------------------------ per step
+    def begin_step(self, q, v, t, dt):
+        if self.kappa is None:
+            self.kappa = self.kappa_max = self.kappa_for(self.pressure)
+            if self.adaptive:
+                self.kappa_max = 1e4 * self.kappa
+        if not self.adaptive:
+            return
+        d = self.min_distance(q)
+        if self.prev_distance is not None and np.isfinite(d) and np.isfinite(self.prev_distance):
+            # IPC's rule: doubled while the distance keeps falling below 1e-9 of the model length
+            self.kappa = _ipctk().update_barrier_stiffness(self.prev_distance, d, self.kappa_max, self.kappa,
+                                                           self.ctx.length)
+        self.prev_distance = d
+
+    def kappa_for(self, pressure: float) -> float:
+        """The barrier stiffness [J/m^6] at which a contact pressure ``pressure`` [Pa] holds the surfaces
+        ``dhat / 10`` apart. IPC Toolkit's barrier is ``b(d^2, dhat^2) = -(d^2 - dhat^2)^2 ln(d^2 / dhat^2)``
+        per unit area; its pressure ``kappa |db/dd|`` at d = dhat/10 is ``kappa * 0.198 dhat^3`` (2 d ln term
+        and the square, evaluated exactly here)."""
+        d, h = 0.1 * self.dhat, self.dhat
+        dbdd = abs(float(_ipctk().barrier_first_derivative(d * d, h * h))) * 2.0 * d  # chain rule through d^2
+        return float(pressure) / dbdd
+
+    def lagged_state(self):
+        nan = float("nan")
+        return {"kappa": np.asarray(nan if self.kappa is None else self.kappa),
+                "kappa_max": np.asarray(nan if self.kappa_max is None else self.kappa_max),
+                "prev_distance": np.asarray(nan if self.prev_distance is None else self.prev_distance)}
+
+    def restore_lagged_state(self, data):
+        def num(key):
+            x = float(data[key])
+            return None if np.isnan(x) else x
+
+        self.kappa, self.kappa_max, self.prev_distance = num("kappa"), num("kappa_max"), num("prev_distance")
+
+    def _kappa(self) -> float:
+        if self.kappa is None:  # evaluated before any step (a check): IPC's rule at the rest state
+            self.begin_step(self.ctx.q0, np.zeros_like(self.ctx.q0), 0.0, None)
+        return float(self.kappa)
+
+    # ------------------------------------------------------------------ Term
+    def valid(self, q):
+        return self.invalid(q) is None
+
+    def value(self, q):
+        if not self.valid(q):
+            return float("inf")
+        V, col = self._collisions(q)
+        return self._kappa() * float(self.barrier(col, self.mesh, V)) if len(col) else 0.0
+
+    def gradient(self, q):
+        V, col = self._collisions(q)
+        if not len(col):
+            return np.zeros(np.asarray(q).size)
+        return self._kappa() * np.asarray(self.mesh.to_full_dof(self.barrier.gradient(col, self.mesh, V))).reshape(-1)
+
+    def hessian(self, q, project=False):
+        ipctk = _ipctk()
+        V, col = self._collisions(q)
+        n = np.asarray(q).size
+        if not len(col):
+            return sp.csr_matrix((n, n))
+        how = ipctk.PSDProjectionMethod.CLAMP if project else ipctk.PSDProjectionMethod.NONE
+        H = self.barrier.hessian(col, self.mesh, V, project_hessian_to_psd=how)
+        return sp.csr_matrix(self.mesh.to_full_dof(H)) * self._kappa()
+
+    def max_step(self, q, dq):
+        q = np.asarray(q, dtype=float).reshape(-1)
+        V0 = np.asfortranarray(self.surface.vertices(q))
+        V1 = np.asfortranarray(self.surface.vertices(q + np.asarray(dq, dtype=float).reshape(-1)))
+        return float(_ipctk().compute_collision_free_stepsize(self.mesh, V0, V1))
+
+    def report(self, q):
+        V, col = self._collisions(q)
+        if not len(col):
+            return {"contacts": 0, "min_distance_m": None, "normal_force_N": 0.0, "barrier_stiffness": self.kappa}
+        f = -self._kappa() * np.asarray(self.barrier.gradient(col, self.mesh, V)).reshape(-1, 3)
+        return {"contacts": len(col), "min_distance_m": self.min_distance(q),
+                "normal_force_N": float(np.linalg.norm(f.sum(axis=0))), "barrier_stiffness": self.kappa}
