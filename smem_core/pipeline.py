@@ -49,6 +49,10 @@ class KinematicModel:
     weight_gradients:   whether F includes the grad w terms
     timings:            seconds per preprocessing stage
     report:             JSON-ready facts for ``smem info``
+    origin:             (3,) the model-local origin [length]: every position here (q0, quadrature points,
+                        samples, the model) is about it; scene coordinates are these plus ``origin``
+                        (zero unless :func:`build_scene_model` moved a far model, see
+                        :func:`smem_core.stages.geometry.local_origin`)
     """
 
     model: Model
@@ -64,6 +68,7 @@ class KinematicModel:
     weight_gradients: bool
     timings: dict = field(default_factory=dict)
     report: dict = field(default_factory=dict)
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -299,15 +304,21 @@ def build(scene) -> KinematicModel:
 
 def build_scene_model(sc, model: Model) -> KinematicModel:
     """Preprocess an already loaded scene and its already loaded model (after :mod:`~smem_core.preflight`
-    has estimated its rays, points, triangles and memory: refused when too large, unless forced)."""
+    has estimated its rays, points, triangles and memory: refused when too large, unless forced).
+
+    The model is preprocessed about its model-local origin
+    (:func:`~smem_core.stages.geometry.local_origin`, ``KinematicModel.origin``): a model far from the
+    coordinate origin gets the operators of the same model at the origin."""
     from . import preflight
+    from .stages.geometry import local_origin, to_local
 
     data = sc.data
     kin = data["kinematics"]
     with sc.naming_errors():
         preflight.check_model(sc, model)
-        return build_from_parts(
-            model,
+        origin = local_origin(model)
+        km = build_from_parts(
+            to_local(model, origin),
             order=int(kin["order"]),
             samples_rule=kin["samples"]["rule"],
             samples_extra=int(kin["samples"]["extra"]),
@@ -318,3 +329,6 @@ def build_scene_model(sc, model: Model) -> KinematicModel:
             tessellation_resolution=int(data["tessellation"]["resolution"]),
             fit=kin["fit"],
         )
+    km.origin = origin
+    km.report["local_origin"] = origin.tolist()
+    return km

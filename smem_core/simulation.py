@@ -15,9 +15,13 @@
    loads, conditions, coupling coefficients).
 3. **Step** the integrator ``steps`` times, writing frame 0 (the initial
    state) and then a frame every ``steps_per_frame`` steps: the writers'
-   files, then a checkpoint (``q``, ``v`` in model units, the state in metres),
+   files, then a checkpoint (``q``, ``v`` in model units and scene coordinates,
+   ``origin``, and the state in metres about the model-local origin),
    through :class:`~smem_core.output.RunFolder`, so every frame on disk is
    complete. A progress bar (tqdm, steps/s and ETA) goes to stderr.
+   The system runs about the model-local origin
+   (:func:`~smem_core.stages.geometry.local_origin`); the writers get control
+   points in scene coordinates (the origin added back).
 4. **Watch** every step (or frame, ``monitor.every``) with the
    :class:`~smem_core.monitor.RunMonitor`: a NaN state, an inversion, a stretch or a
    stored energy beyond the scene's ``monitor`` limits stops the run as ``diverged``
@@ -42,7 +46,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -337,15 +341,16 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     monitor: RunMonitor | None = None
     status, message = "failed", "the run ended before its first frame"
     h = None if integrator.static else integrator.time_step(steps)
+    origin = np.asarray(pre.disc.origin, dtype=float)  # model units: the frames are q / unit + origin
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = None
 
     def write_frame(k: int, st: State) -> None:
-        qm, vm = st.q / unit, st.v / unit
+        qm, vm = st.q.reshape(-1, 3) / unit + origin, st.v / unit
         for w in writers:
             w.write_frame(k, st.t, qm)
         extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
-        run.frame_done(k, st.t, {"q": qm, "v": vm, **st.arrays(), **extra})
+        run.frame_done(k, st.t, {"q": qm, "v": vm, "origin": origin, **st.arrays(), **extra})
         lam = st.t if integrator.static else 1.0
         e = system.energies(st.q, st.v, lam)
         energies.append({"frame": k, "time": st.t, **e})
@@ -371,7 +376,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
                 frame = 0
             else:
                 data = run.load_state(last)
-                state = State.from_arrays(data)
+                state = _resumed_state(data, origin, unit)
                 if "monitor_work_abs" in data:
                     monitor.work_abs = float(data["monitor_work_abs"])
                 say(f"resuming after frame {last} (step {state.step} of {steps})")
@@ -442,6 +447,18 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
                      summary=json_safe({**summary, "status": status, "reason": message}), message=message)
 
 
+def _resumed_state(data: dict, origin: np.ndarray, unit: float) -> State:
+    """The state of a checkpoint, about ``origin`` [model units] (``unit`` metres each): as saved when the
+    checkpoint was written about the same origin (exact), else moved (a checkpoint without ``origin``
+    holds the state in scene coordinates)."""
+    state = State.from_arrays(data)
+    saved = np.asarray(data.get("origin", np.zeros(3)), dtype=float).reshape(3)
+    if np.array_equal(saved, origin):
+        return state
+    q = (state.q.reshape(-1, 3) + (saved - origin) * unit).reshape(state.q.shape)
+    return replace(state, q=q)
+
+
 def _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_times, last, energies, monitor,
              t_start) -> dict:
     """The summary of a run, however far it got."""
@@ -453,6 +470,7 @@ def _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_time
         "scene": sc.source, "name": sc.get("name"),
         "dofs": system.n_dofs, "free_dofs": system.n_free_dofs, "control_points": system.n_control_points,
         "parts": system.disc.n_parts, "quadrature_points": system.disc.n_points,
+        "local_origin": [float(x) for x in pre.disc.origin],
         "samples": int(system.disc.sample_points.shape[0]), "length_unit": sc.get("length_unit", "m"),
         "integrator": {"type": integrator.type, **integrator.config, "steps": steps, "steps_per_frame": spf,
                        "info": info},

@@ -55,7 +55,7 @@ class PrescribedRotation(BoundaryCondition):
         if not np.isfinite(norm) or norm == 0.0:
             raise SmemError(f"{where}.axis: must be a non-zero vector, got {self.config['axis']}")
         axis = axis / norm
-        center = np.asarray(self.config["center"], dtype=float) * unit
+        center = np.asarray(self.config["center"], dtype=float) * unit - self.origin  # about the model's origin
         r0 = np.array(rest, dtype=float) - center
 
         def at(t: float):

@@ -51,7 +51,7 @@ class PointForce(Load):
             idx = select_region(region, ctx.disc_model, f"{where}.region")
             out[idx] = F / idx.size
             return out
-        X = np.asarray(point, dtype=float)
+        X = ctx.disc_model.local(point)  # the point in scene coordinates, the samples about the model's origin
         Xs = ctx.disc_model.sample_points
         s = int(np.argmin(np.sum((Xs - X) ** 2, axis=1)))
         row = ctx.disc.J.getrow(s)

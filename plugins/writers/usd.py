@@ -3,13 +3,16 @@
 Layout of the stage (``defaultPrim`` is the root)::
 
     /<scene name>                    Xform (the scene's name as an identifier, "smem" without one)
-        body_0                       Xform, one per body (today a scene is one body)
+        body_0                       Xform, one per body (today a scene is one body); a model far from
+                                     the origin: xformOp:translate (double) = its model-local origin
             mesh                     Mesh: points, normals (vertex), extent time-sampled;
                                      triangles, primvars:part (uniform, part index per face)
             patches/part_003_<name>  NurbsPatch per NURBS part: points, extent time-sampled;
                                      pointWeights, orders, knots, vertex counts, ranges, forms
 
-Points are in model units (``metersPerUnit`` from the scene's ``length_unit``); a frame at
+Points are in model units (``metersPerUnit`` from the scene's ``length_unit``), single precision,
+about the body's translate (the model-local origin of
+:func:`smem_core.stages.geometry.local_origin`, zero near the origin); a frame at
 simulated time ``t`` [s] is time code ``t * timeCodesPerSecond`` with ``timeCodesPerSecond =
 framesPerSecond = 1 / (dt * steps_per_frame)``, so frame ``k`` is time code ``k`` (a last
 frame cut short by ``steps`` falls between two codes). NurbsPatch control points are
@@ -27,6 +30,7 @@ from smem_core import __version__
 from smem_core.errors import SmemError
 from smem_core.params import Param
 from smem_core.stages import Writer
+from smem_core.stages.geometry import local_origin
 
 from .frames import FrameStore, frame_rate, gravity_axis, length_unit
 from .models import EVERY
@@ -129,6 +133,11 @@ class UsdWriter(Writer):
         root = UsdGeom.Xform.Define(stage, "/" + Tf.MakeValidIdentifier(name))
         stage.SetDefaultPrim(root.GetPrim())
         body = UsdGeom.Xform.Define(stage, root.GetPath().AppendChild("body_0"))
+        # points are single precision (0.06 m apart at 1,000 km): written about the model-local origin,
+        # which the body's double-precision translate adds back
+        origin = local_origin(self.model)
+        if np.any(origin):
+            body.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*(float(x) for x in origin)))
 
         mesh = UsdGeom.Mesh.Define(stage, body.GetPath().AppendChild("mesh"))
         tris = self.mesh.triangles
@@ -179,14 +188,14 @@ class UsdWriter(Writer):
             t, q = self.store.load(k)
             code = Usd.TimeCode(round(t * fps, 6) if fps else float(k))
             codes.append(code.GetValue())
-            x = self.mesh.vertices(q)
+            x = self.mesh.vertices(q) - origin
             m_points.Set(Vt.Vec3fArray.FromNumpy(x.astype(np.float32)), code)
             m_extent.Set(_extent(Vt, x), code)
             if m_normals is not None:
                 m_normals.Set(Vt.Vec3fArray.FromNumpy(vertex_normals(x, tris).astype(np.float32)), code)
             for i, (nu, nv), pts, ext in patches:
                 grid = q[offsets[i]:offsets[i + 1]].reshape(nu, nv, 3)
-                cp = grid.transpose(1, 0, 2).reshape(-1, 3)  # u fastest
+                cp = grid.transpose(1, 0, 2).reshape(-1, 3) - origin  # u fastest
                 pts.Set(Vt.Vec3fArray.FromNumpy(cp.astype(np.float32)), code)
                 ext.Set(_extent(Vt, cp), code)
         stage.SetStartTimeCode(codes[0])

@@ -28,6 +28,10 @@ stiffness assembly groups points by its stencils).
 
 Units: lengths are in ``unit`` metres (the model's length unit); :meth:`in_metres`
 returns the same discretisation with lengths in metres.
+
+Positions (``q0``, ``points``, ``sample_points``) are about the model-local ``origin``
+(:func:`smem_core.stages.geometry.local_origin`); a position given in scene coordinates
+(a region's box, a load's point, a rotation's centre) is ``X - origin`` here (:meth:`local`).
 """
 from __future__ import annotations
 
@@ -68,6 +72,7 @@ class Discretisation:
     length:        the model's bounding-box diagonal [unit]
     unit:          metres per model length unit
     order:         fit order; report: JSON-ready facts; timings: seconds per preprocessing stage
+    origin:        (3,) the model-local origin [unit]: scene coordinates are positions here plus ``origin``
     """
 
     q0: np.ndarray
@@ -92,6 +97,7 @@ class Discretisation:
     order: int = 2
     report: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -113,6 +119,10 @@ class Discretisation:
     def part_label(self, p: int) -> str:
         name = self.part_names[p] if p < len(self.part_names) else ""
         return f"part {p} ({name!r})" if name else f"part {p}"
+
+    def local(self, X) -> np.ndarray:
+        """Scene coordinates X (..., 3) [unit] as positions of this discretisation: ``X - origin``."""
+        return np.asarray(X, dtype=float) - self.origin
 
     def part_of_control_points(self) -> np.ndarray:
         """(N,) the part each control point belongs to."""
@@ -157,6 +167,7 @@ class Discretisation:
             self, q0=self.q0 * s, G=sp.csr_matrix(self.G / s), points=self.points * s,
             volumes=self.volumes * s ** 3, sample_points=self.sample_points * s,
             sample_areas=self.sample_areas * s ** 2, length=self.length * s, unit=1.0,
+            origin=np.asarray(self.origin, dtype=float) * s,
         )
 
     def with_unit(self, unit: float) -> "Discretisation":
@@ -198,6 +209,7 @@ class Discretisation:
             part_names=tuple(getattr(p, "name", "") or "" for p in km.model.parts), crossings=crossings,
             winding=winding, dominant_part=dominant, length=float(km.rest.size), unit=1.0, order=int(km.order),
             report=dict(km.report), timings=timings,
+            origin=np.asarray(getattr(km, "origin", np.zeros(3)), dtype=float).reshape(3).copy(),
         )
 
     # ------------------------------------------------------------------ files
@@ -215,7 +227,8 @@ class Discretisation:
         from ..output import json_safe
 
         meta = {"format_version": FORMAT_VERSION, "part_names": list(self.part_names), "length": self.length,
-                "unit": self.unit, "order": self.order, "report": json_safe(self.report),
+                "unit": self.unit, "order": self.order, "origin": [float(x) for x in self.origin],
+                "report": json_safe(self.report),
                 "timings": json_safe(self.timings)}
         arrays["meta"] = np.array(json.dumps(meta))
         with open(path, "wb") as f:
@@ -236,7 +249,8 @@ class Discretisation:
             for name in _ARRAYS:
                 kw[name] = np.array(data[name])
         return cls(part_names=tuple(meta["part_names"]), length=float(meta["length"]), unit=float(meta["unit"]),
-                   order=int(meta["order"]), report=dict(meta["report"]), timings=dict(meta["timings"]), **kw)
+                   order=int(meta["order"]), report=dict(meta["report"]), timings=dict(meta["timings"]),
+                   origin=np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=float).reshape(3), **kw)
 
 
 def _crossings(caster, points: np.ndarray, n_parts: int) -> tuple[sp.csr_matrix, sp.csr_matrix]:

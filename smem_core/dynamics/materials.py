@@ -82,7 +82,7 @@ def assign_materials(disc: Discretisation, materials: Sequence, where: str = "$.
     free = np.flatnonzero(owner < 0)
     if free.size:
         raise SmemError(f"{where}: {free.size} of {k} quadrature points are in no material's parts "
-                        f"(e.g. the point at {disc.points[free[0]].round(6).tolist()}); add a material with "
+                        f"(e.g. the point at {(disc.points[free[0]] + disc.origin).round(6).tolist()}); add a material with "
                         '"parts": "all" or list the parts that enclose them')
     return [(m, np.flatnonzero(owner == i)) for i, m in enumerate(materials) if np.any(owner == i)]
 

@@ -49,8 +49,8 @@ BOX_TOLERANCE = 1e-9
 def select_region(region: dict, disc: "Discretisation", where: str) -> np.ndarray:
     """Sorted indices of the control points in ``region`` (rest positions in model units).
 
-    ``disc`` is the model-unit discretisation; an empty selection is an error that
-    names ``where`` and the model's extent.
+    ``disc`` is the model-unit discretisation; the box is in scene coordinates (``disc.origin`` is
+    subtracted); an empty selection is an error that names ``where`` and the model's extent.
     """
     from ..dynamics.materials import resolve_parts
 
@@ -65,10 +65,11 @@ def select_region(region: dict, disc: "Discretisation", where: str) -> np.ndarra
             raise SmemError(f"{where}.box: the second corner {hi.tolist()} must not be below the first "
                             f"{lo.tolist()} in any coordinate")
         tol = BOX_TOLERANCE * max(disc.length, 1e-300)
+        lo, hi = disc.local(lo), disc.local(hi)
         keep &= np.all((q0 >= lo - tol) & (q0 <= hi + tol), axis=1)
     idx = np.flatnonzero(keep)
     if idx.size == 0:
-        box = np.stack([q0.min(axis=0), q0.max(axis=0)])
+        box = np.stack([q0.min(axis=0), q0.max(axis=0)]) + disc.origin
         raise SmemError(f"{where}: selects no control point; the model's control points span "
                         f"{box[0].round(6).tolist()} .. {box[1].round(6).tolist()} (model units)")
     return idx
@@ -93,6 +94,10 @@ class BoundaryCondition(Stage):
 
     kind = "boundary_condition"
 
+    #: (3,) the model-local origin [m], set by :meth:`prescribe` before :meth:`motion`: rest positions are
+    #: about it, so a position parameter in scene coordinates ``X`` [m] is ``X - origin`` there
+    origin: np.ndarray = np.zeros(3)
+
     def select(self, disc: "Discretisation", where: str) -> np.ndarray:
         """Indices of the control points this condition holds (default: its ``region``)."""
         return select_region(self.config["region"], disc, f"{where}.region")
@@ -102,6 +107,7 @@ class BoundaryCondition(Stage):
         metres each), positions and velocities returned in metres."""
         idx = self.select(disc, where)
         rest = disc.q0[idx] * disc.unit
+        self.origin = np.asarray(disc.origin, dtype=float) * disc.unit
         return Prescription(points=idx, rest=rest, motion=self.motion(rest, disc.unit, where), label=where)
 
     def motion(self, rest: np.ndarray, unit: float, where: str) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:

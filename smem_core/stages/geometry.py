@@ -15,6 +15,11 @@ kept, which is exact for affine maps of rational surfaces. Only maps with
 ``det L > 0`` are accepted: a mirror would turn the model's normals inward.
 When the scene's ``length_unit`` disagrees with the unit the file declares
 (after ``scale``), the model gets a warning naming both.
+
+Model-local origin: a model far from the coordinate origin is preprocessed and simulated
+about :func:`local_origin` (its bounding-box centre rounded to a power of two well above
+its size), so it moves as the same model at the origin; the writers get positions with the
+origin added back (docs/design.md, "Model-local origin").
 """
 from __future__ import annotations
 
@@ -152,6 +157,47 @@ def _placed(load):
 
     wrapper._places = True
     return wrapper
+
+
+#: the local origin is a multiple of 2**LOCAL_ORIGIN_BITS times the model size (rounded up to a power of two):
+#: a model whose centre is less than 8 sizes from the coordinate origin keeps the origin 0
+LOCAL_ORIGIN_BITS = 4
+
+
+def local_origin(model: Model) -> np.ndarray:
+    """(3,) the model-local origin [model units]: the centre of the control points' bounding box
+    rounded to a multiple of ``s = 2**(ceil(log2(size)) + LOCAL_ORIGIN_BITS)`` (size: the box diagonal),
+    zero in each coordinate where the centre is within ``s / 2`` of 0.
+
+    Positions ``x - origin`` of a model far away keep the digits that its deformation changes
+    (an absolute coordinate of 1e6 m has a resolution of 1.2e-10 m). ``x - origin`` is exact:
+    where a coordinate of the origin is non-zero it is a multiple of ``s``, hence of the spacing
+    of the doubles near ``x``, and ``|x - origin| < 2 |x|``. A model moved by a multiple of ``s``
+    gets bit-identical local coordinates.
+    """
+    cp = model.control_points()
+    if cp.size == 0 or not np.all(np.isfinite(cp)):
+        return np.zeros(3)  # nothing to centre (the model's own checks report bad coordinates)
+    lo, hi = cp.min(axis=0), cp.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    centre = 0.5 * lo + 0.5 * hi  # no overflow for huge coordinates
+    if not size > 0:
+        size = float(np.abs(centre).max())
+        if not size > 0:
+            return np.zeros(3)
+    step = math.ldexp(1.0, math.frexp(size)[1] + LOCAL_ORIGIN_BITS)  # 2**e > size, times 16
+    origin = np.round(centre / step) * step  # division and product by a power of two: exact
+    return origin + 0.0  # no -0.0
+
+
+def to_local(model: Model, origin: np.ndarray) -> Model:
+    """``model`` with every control point moved by ``-origin`` (3,) [model units]; the model itself for
+    a zero origin. Unit, source, warnings and refinement are kept."""
+    origin = np.asarray(origin, dtype=float).reshape(3)
+    if not np.any(origin):
+        return model
+    moved = model.with_control_points(model.control_points() - origin)
+    return replace(moved, refinement=model.refinement)
 
 
 class GeometrySource(Stage):
