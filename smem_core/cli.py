@@ -67,6 +67,8 @@ def _cmd_validate(args) -> int:
 
 
 def _model_summary(model) -> dict:
+    from .stages.geometry import local_origin
+
     degrees: dict[str, int] = {}
     families: dict[str, int] = {}
     for part in model.parts:
@@ -84,6 +86,7 @@ def _model_summary(model) -> dict:
         "dofs": model.n_dofs,
         "length_unit": model.length_unit,
         "bounding_box": model.bounding_box().tolist(),
+        "local_origin": local_origin(model).tolist(),
         "warnings": list(model.warnings),
     }
 
@@ -196,8 +199,12 @@ def _cmd_info(args) -> int:
     unit = info["length_unit"]
     print(f"  length unit            {unit_label(unit)}")
     lo, hi = info["bounding_box"]
-    print(f"  bounding box           [{', '.join(f'{x:.6g}' for x in lo)}] .. [{', '.join(f'{x:.6g}' for x in hi)}]"
+    fmt = ".12g" if any(info["local_origin"]) else ".6g"  # far from the origin: the digits that differ
+    print(f"  bounding box           [{', '.join(f'{x:{fmt}}' for x in lo)}] .. [{', '.join(f'{x:{fmt}}' for x in hi)}]"
           f" {unit or '(model units)'}")
+    if any(info["local_origin"]):
+        print(f"  local origin           [{', '.join(f'{x:.15g}' for x in info['local_origin'])}]"
+              f" {unit or '(model units)'} (positions are preprocessed and simulated about it)")
     if "scene" in info:
         for slot, name in info["scene"]["stages"].items():
             pending = "  (not available yet)" if slot in info["scene"]["not_available_yet"] else ""

@@ -159,21 +159,21 @@ def _placed(load):
     return wrapper
 
 
-#: the local origin is a multiple of 2**LOCAL_ORIGIN_BITS times the model size (rounded up to a power of two):
-#: a model whose centre is less than 8 sizes from the coordinate origin keeps the origin 0
+#: the local origin is a multiple of ``s = 2**LOCAL_ORIGIN_BITS`` times the model size rounded up to a power of two
 LOCAL_ORIGIN_BITS = 4
 
 
 def local_origin(model: Model) -> np.ndarray:
     """(3,) the model-local origin [model units]: the centre of the control points' bounding box
-    rounded to a multiple of ``s = 2**(ceil(log2(size)) + LOCAL_ORIGIN_BITS)`` (size: the box diagonal),
-    zero in each coordinate where the centre is within ``s / 2`` of 0.
+    rounded to a multiple ``n s`` of ``s = 2**(ceil(log2(size)) + LOCAL_ORIGIN_BITS)`` (size: the box
+    diagonal), per coordinate, and 0 where ``|n| < 2`` (a centre less than about 24 sizes from 0).
 
     Positions ``x - origin`` of a model far away keep the digits that its deformation changes
     (an absolute coordinate of 1e6 m has a resolution of 1.2e-10 m). ``x - origin`` is exact:
-    where a coordinate of the origin is non-zero it is a multiple of ``s``, hence of the spacing
-    of the doubles near ``x``, and ``|x - origin| < 2 |x|``. A model moved by a multiple of ``s``
-    gets bit-identical local coordinates.
+    a non-zero coordinate ``n s`` of the origin is a multiple of the spacing of the doubles near
+    ``x``, has its sign, and ``|x - n s| <= 17 s / 32 < |x|``. So a model whose coordinates are
+    exactly those of a model at the origin plus a multiple of ``s`` (``|n| >= 2``) gets the
+    other's coordinates bit for bit.
     """
     cp = model.control_points()
     if cp.size == 0 or not np.all(np.isfinite(cp)):
@@ -182,12 +182,10 @@ def local_origin(model: Model) -> np.ndarray:
     size = float(np.linalg.norm(hi - lo))
     centre = 0.5 * lo + 0.5 * hi  # no overflow for huge coordinates
     if not size > 0:
-        size = float(np.abs(centre).max())
-        if not size > 0:
-            return np.zeros(3)
+        return np.zeros(3)  # a point: nothing deforms
     step = math.ldexp(1.0, math.frexp(size)[1] + LOCAL_ORIGIN_BITS)  # 2**e > size, times 16
-    origin = np.round(centre / step) * step  # division and product by a power of two: exact
-    return origin + 0.0  # no -0.0
+    n = np.round(centre / step)  # a division by a power of two: exact
+    return np.where(np.abs(n) >= 2, n * step, 0.0) + 0.0  # + 0.0: no -0.0
 
 
 def to_local(model: Model, origin: np.ndarray) -> Model:
