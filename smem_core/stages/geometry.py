@@ -165,8 +165,8 @@ LOCAL_ORIGIN_BITS = 4
 
 def local_origin(model: Model) -> np.ndarray:
     """(3,) the model-local origin [model units]: the centre of the control points' bounding box
-    rounded to a multiple ``n s`` of ``s = 2**(ceil(log2(size)) + LOCAL_ORIGIN_BITS)`` (size: the box
-    diagonal), per coordinate, and 0 where ``|n| < 2`` (a centre less than about 24 sizes from 0).
+    rounded to a multiple ``n s`` of ``s = 2**(floor(log2(size)) + 1 + LOCAL_ORIGIN_BITS)`` (size: the box
+    diagonal), per coordinate, and 0 where ``|n| < 2`` (always for a centre less than 24 sizes from 0).
 
     Positions ``x - origin`` of a model far away keep the digits that its deformation changes
     (an absolute coordinate of 1e6 m has a resolution of 1.2e-10 m). ``x - origin`` is exact:
