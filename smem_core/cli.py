@@ -67,8 +67,12 @@ def _cmd_validate(args) -> int:
 
 
 def _model_summary(model) -> dict:
+    import numpy as np
+
     from .stages.geometry import local_origin
 
+    origin = np.asarray(model.origin, dtype=float) + local_origin(model)  # a model file: where a scene would put it
+    model = model.in_scene_coordinates()
     degrees: dict[str, int] = {}
     families: dict[str, int] = {}
     for part in model.parts:
@@ -86,7 +90,7 @@ def _model_summary(model) -> dict:
         "dofs": model.n_dofs,
         "length_unit": model.length_unit,
         "bounding_box": model.bounding_box().tolist(),
-        "local_origin": local_origin(model).tolist(),
+        "local_origin": origin.tolist(),
         "warnings": list(model.warnings),
     }
 

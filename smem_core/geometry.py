@@ -137,6 +137,10 @@ class Model:
     length_unit: str | None = None
     #: parts and DOFs before and after ``geometry.refine`` (None: not refined)
     refinement: dict | None = None
+    #: the model-local origin [model units]: the control points are about it, scene coordinates are
+    #: control points + origin (a geometry stage's model far from the origin; see
+    #: :func:`smem_core.stages.geometry.local_origin`)
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def n_control_points(self) -> int:
@@ -163,10 +167,21 @@ class Model:
             raise ValueError(f"expected {self.n_control_points} control points, got {q.shape[0]}")
         off = self.offsets()
         parts = [p.with_control_points(q[off[i]:off[i + 1]]) for i, p in enumerate(self.parts)]
-        return Model(parts=parts, source=self.source, warnings=list(self.warnings), length_unit=self.length_unit)
+        return Model(parts=parts, source=self.source, warnings=list(self.warnings), length_unit=self.length_unit,
+                     origin=self.origin)
+
+    def in_scene_coordinates(self) -> "Model":
+        """This model with control points in scene coordinates (``+ origin``) and origin 0; itself when the
+        origin is 0."""
+        if not any(self.origin):
+            return self
+        moved = self.with_control_points(self.control_points() + np.asarray(self.origin, dtype=float))
+        moved.origin, moved.refinement = (0.0, 0.0, 0.0), self.refinement
+        return moved
 
     def transformed(self, A: np.ndarray, b: np.ndarray | None = None) -> "Model":
-        """A copy with every control point ``x`` moved to ``A x + b``; A: (3, 3), b: (3,) [model units].
+        """A copy with every control point ``x`` moved to ``A x + b``; A: (3, 3), b: (3,) [model units]
+        (in the model's own frame: its ``origin`` is kept).
 
         NURBS weights are kept: a rational surface's basis sums to one, so an
         affine map of its control points is exactly the same map of the surface.

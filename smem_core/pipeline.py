@@ -49,9 +49,9 @@ class KinematicModel:
     weight_gradients:   whether F includes the grad w terms
     timings:            seconds per preprocessing stage
     report:             JSON-ready facts for ``smem info``
-    origin:             (3,) the model-local origin [length]: every position here (q0, quadrature points,
-                        samples, the model) is about it; scene coordinates are these plus ``origin``
-                        (zero unless :func:`build_scene_model` moved a far model, see
+    origin:             (3,) the model's ``Model.origin`` [length]: every position here (q0, quadrature
+                        points, samples, the model) is about it; scene coordinates are these plus
+                        ``origin`` (zero but for a scene's model far from the coordinate origin, see
                         :func:`smem_core.stages.geometry.local_origin`)
     """
 
@@ -225,7 +225,9 @@ def build_from_parts(
     type names of registered stages (parameters are filled with their defaults, not validated
     against the scene schema: use :func:`build` for a scene). Raises :class:`SmemError` for inputs that cannot
     work (rank-deficient fits, parts without weight, empty quadrature), naming the
-    part and the scene parameter to change.
+    part and the scene parameter to change. The control points are taken as given (far from the
+    coordinate origin, pass a model about its local origin: :func:`~smem_core.stages.geometry.to_local`);
+    ``KinematicModel.origin`` is the model's ``origin``.
     """
     if not model.parts:
         raise SmemError("the model has no parts; check the geometry source")
@@ -287,7 +289,8 @@ def build_from_parts(
     }
     return KinematicModel(model=model, rest=rest, q0=model.control_points(), quadrature=quad, field=wfield,
                           weights=weights, origins=assignment, fit=fit, Gamma=Gam, G=G,
-                          weight_gradients=bool(weight_gradients), timings=timings, report=report)
+                          weight_gradients=bool(weight_gradients), timings=timings, report=report,
+                          origin=np.asarray(model.origin, dtype=float).reshape(3).copy())
 
 
 def build(scene) -> KinematicModel:
@@ -306,9 +309,9 @@ def build_scene_model(sc, model: Model) -> KinematicModel:
     """Preprocess an already loaded scene and its already loaded model (after :mod:`~smem_core.preflight`
     has estimated its rays, points, triangles and memory: refused when too large, unless forced).
 
-    The model is preprocessed about its model-local origin
-    (:func:`~smem_core.stages.geometry.local_origin`, ``KinematicModel.origin``): a model far from the
-    coordinate origin gets the operators of the same model at the origin."""
+    The model is preprocessed about its model-local origin (``Model.origin``, set by the geometry stage;
+    a model given otherwise is moved here, :func:`~smem_core.stages.geometry.local_origin`): a model far
+    from the coordinate origin gets the operators of the same model at the origin."""
     from . import preflight
     from .stages.geometry import local_origin, to_local
 
@@ -316,9 +319,9 @@ def build_scene_model(sc, model: Model) -> KinematicModel:
     kin = data["kinematics"]
     with sc.naming_errors():
         preflight.check_model(sc, model)
-        origin = local_origin(model)
+        model = to_local(model, local_origin(model))  # already local when it comes from a geometry stage
         km = build_from_parts(
-            to_local(model, origin),
+            model,
             order=int(kin["order"]),
             samples_rule=kin["samples"]["rule"],
             samples_extra=int(kin["samples"]["extra"]),
@@ -329,6 +332,5 @@ def build_scene_model(sc, model: Model) -> KinematicModel:
             tessellation_resolution=int(data["tessellation"]["resolution"]),
             fit=kin["fit"],
         )
-    km.origin = origin
-    km.report["local_origin"] = origin.tolist()
+    km.report["local_origin"] = km.origin.tolist()
     return km

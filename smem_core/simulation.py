@@ -365,8 +365,9 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     try:
         with _Interrupt(log) as stop:
             res = int(sc.get("tessellation.resolution", 8))
+            scene_model = model.in_scene_coordinates()  # the writers' model and frames: origin added back
             for w in sc.stages("output"):
-                w.open(run, model, res, scene=sc)
+                w.open(run, scene_model, res, scene=sc)
                 writers.append(w)
             limits = sc.get("monitor") or {}
             monitor = RunMonitor(system, integrator.initial_state(system), integrator.static, limits)

@@ -160,6 +160,29 @@ def test_a_box_1000_km_away_moves_as_the_box_at_the_origin(offset, integrator):
     assert np.abs(s1.disc.origin - local_origin(generators.box([offset, 0, 0], [offset + length, .1, .1]))).max() == 0
 
 
+def _refined(offset: float) -> dict:
+    length = _edge(VERY_FAR)
+    return {"geometry": {"type": "box", "lower": [offset, 0.0, 0.0], "upper": [offset + length, 0.1, 0.1],
+                         "degree": 2, "refine": {"u": 2, "v": 1}}}
+
+
+def test_the_geometry_stage_moves_the_model_before_refining_it():
+    # knot insertion on absolute coordinates rounded the new control points to 1.2e-10 m (9.2e-10 relative in
+    # the deflection below); on local ones the refined far box is the refined box at the origin, bit for bit
+    sc = load_scene({**_scene(VERY_FAR, "default"), **_refined(VERY_FAR)})
+    model = sc.stage("geometry").load()
+    near = load_scene({**_scene(0.0, "default"), **_refined(0.0)}).stage("geometry").load()
+    assert model.origin == (VERY_FAR, 0.0, 0.0) and near.origin == (0.0, 0.0, 0.0)
+    assert model.refinement == near.refinement and model.refinement["after"]["parts"] > 6
+    assert np.array_equal(model.control_points(), near.control_points())
+    scene_model = model.in_scene_coordinates()
+    assert scene_model.origin == (0.0, 0.0, 0.0) and scene_model.refinement == model.refinement
+    np.testing.assert_array_equal(scene_model.control_points(), near.control_points() + [VERY_FAR, 0.0, 0.0])
+    _, u0 = _solve(0.0, _edge(VERY_FAR), "dynamic", extra=_refined)
+    _, u1 = _solve(VERY_FAR, _edge(VERY_FAR), "dynamic", extra=_refined)
+    assert np.abs(u0).max() > 1e-4 and np.array_equal(u1, u0)
+
+
 def _with_point_load_and_rotation(offset: float) -> dict:
     # scene coordinates everywhere: the tip's point load, the pinned end turning about the box's axis
     return {"loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]},

@@ -16,10 +16,13 @@ kept, which is exact for affine maps of rational surfaces. Only maps with
 When the scene's ``length_unit`` disagrees with the unit the file declares
 (after ``scale``), the model gets a warning naming both.
 
-Model-local origin: a model far from the coordinate origin is preprocessed and simulated
-about :func:`local_origin` (its bounding-box centre rounded to a power of two well above
-its size), so it moves as the same model at the origin; the writers get positions with the
-origin added back (docs/design.md, "Model-local origin").
+Model-local origin: right after placement (before ``refine``), the model is moved to be
+about :func:`local_origin` (its bounding-box centre rounded to a multiple of a power of two
+well above its size; 0 near the coordinate origin), which ``Model.origin`` records; refinement,
+preprocessing and the simulation run on these local coordinates, so a model far away moves as
+the same model at the origin, and the writers get the model and positions with the origin
+added back (:meth:`~smem_core.geometry.Model.in_scene_coordinates`; docs/design.md,
+"Model-local origin").
 """
 from __future__ import annotations
 
@@ -189,13 +192,15 @@ def local_origin(model: Model) -> np.ndarray:
 
 
 def to_local(model: Model, origin: np.ndarray) -> Model:
-    """``model`` with every control point moved by ``-origin`` (3,) [model units]; the model itself for
-    a zero origin. Unit, source, warnings and refinement are kept."""
+    """``model`` with every control point moved by ``-origin`` (3,) [model units] and ``origin`` added to
+    its ``Model.origin`` (the same model in scene coordinates); the model itself for a zero origin.
+    Unit, source, warnings and refinement are kept."""
     origin = np.asarray(origin, dtype=float).reshape(3)
     if not np.any(origin):
         return model
     moved = model.with_control_points(model.control_points() - origin)
-    return replace(moved, refinement=model.refinement)
+    total = tuple(float(x) for x in np.asarray(model.origin, dtype=float) + origin)
+    return replace(moved, refinement=model.refinement, origin=total)
 
 
 class GeometrySource(Stage):
@@ -234,11 +239,14 @@ class GeometrySource(Stage):
         model they return is placed by ``scale`` and ``transform`` (see :meth:`place`)."""
 
     def place(self, model: Model) -> Model:
-        """``model`` moved by this stage's ``scale`` and ``transform``, labelled with the scene's length unit
-        (with a warning if the unit the model declares disagrees)."""
+        """``model`` moved by this stage's ``scale`` and ``transform``, then about its :func:`local_origin`
+        (``Model.origin``), then refined; labelled with the scene's length unit (with a warning if the unit
+        the model declares disagrees)."""
         scale = float(self.config.get("scale", 1.0))
         pl = placement(scale, self.config.get("transform"))
+        model = model.in_scene_coordinates()
         out = model if pl is None else model.transformed(*pl)
+        out = to_local(out, local_origin(out))  # before refine: knot insertion on local coordinates
         warnings = list(out.warnings)
         declared, scene = model.length_unit, self.scene_length_unit
         unit = declared if scale == 1.0 else None  # scaled: the declared unit no longer holds
