@@ -32,6 +32,7 @@ from smem_core.stages.geometry import local_origin, to_local
 from smem_core.stages.integrator import State
 from smem_core.testing import make_stage
 from smem_plugins.geometry import generators
+from smem_plugins.geometry.model_io import read_model, write_model
 
 FAR = 1000.0  # m, 5,000 box lengths
 VERY_FAR = 1e6  # m, 1,000 km
@@ -166,7 +167,7 @@ def _refined(offset: float) -> dict:
                          "degree": 2, "refine": {"u": 2, "v": 1}}}
 
 
-def test_the_geometry_stage_moves_the_model_before_refining_it():
+def test_the_geometry_stage_moves_the_model_before_refining_it(tmp_path):
     # knot insertion on absolute coordinates rounded the new control points to 1.2e-10 m (9.2e-10 relative in
     # the deflection below); on local ones the refined far box is the refined box at the origin, bit for bit
     sc = load_scene({**_scene(VERY_FAR, "default"), **_refined(VERY_FAR)})
@@ -178,6 +179,8 @@ def test_the_geometry_stage_moves_the_model_before_refining_it():
     scene_model = model.in_scene_coordinates()
     assert scene_model.origin == (0.0, 0.0, 0.0) and scene_model.refinement == model.refinement
     np.testing.assert_array_equal(scene_model.control_points(), near.control_points() + [VERY_FAR, 0.0, 0.0])
+    write_model(model, tmp_path / "far.json")  # a model file holds scene coordinates
+    np.testing.assert_array_equal(read_model(tmp_path / "far.json").control_points(), scene_model.control_points())
     _, u0 = _solve(0.0, _edge(VERY_FAR), "dynamic", extra=_refined)
     _, u1 = _solve(VERY_FAR, _edge(VERY_FAR), "dynamic", extra=_refined)
     assert np.abs(u0).max() > 1e-4 and np.array_equal(u1, u0)

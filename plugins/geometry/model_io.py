@@ -186,7 +186,8 @@ def read_model(path: str | os.PathLike, registry=None) -> Model:
 
 
 def write_model(model: Model, path: str | os.PathLike, registry=None) -> None:
-    """Write a model with the registered writer of the suffix of ``path`` (.3dm, .json, .igs/.iges, ...)."""
+    """Write a model with the registered writer of the suffix of ``path`` (.3dm, .json, .igs/.iges, ...), in
+    scene coordinates (a geometry stage's model about its local origin gets the origin added back)."""
     p = Path(path)
     reg = _registry(registry)
     s = p.suffix.lower()
@@ -196,4 +197,4 @@ def write_model(model: Model, path: str | os.PathLike, registry=None) -> None:
             f"cannot write model file type {s or '(no suffix)'!r}; supported: {', '.join(reg.write_suffixes())}",
             source=str(p),
         )
-    cls.write_file(model, p)
+    cls.write_file(model.in_scene_coordinates(), p)
