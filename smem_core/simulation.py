@@ -346,7 +346,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     bar = None
 
     def write_frame(k: int, st: State) -> None:
-        qm, vm = st.q.reshape(-1, 3) / unit + origin, st.v / unit
+        qm, vm = (st.q.reshape(-1, 3) / unit + origin).reshape(np.shape(st.q)), st.v / unit
         for w in writers:
             w.write_frame(k, st.t, qm)
         extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
