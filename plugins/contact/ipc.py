@@ -62,7 +62,7 @@ class IpcContact(Term):
         super().bind(ctx, where)
         ipctk = _ipctk()
         self.where = where
-        self.planes = planes_of(self.config["planes"], ctx.unit, where)
+        self.planes = planes_of(self.config["planes"], ctx, where)
         s = self.surface = contact_surface(ctx, self.config["resolution"], where)
         self.dhat = float(1e-3 * ctx.length if self.config["dhat"] is None else self.config["dhat"] * ctx.unit)
         faces = np.asfortranarray(s.triangles, dtype=np.int32)

@@ -34,7 +34,7 @@ class PenaltyPlanes(Term):
 
     def bind(self, ctx, where):
         super().bind(ctx, where)
-        self.planes = planes_of(self.config["planes"], ctx.unit, where)
+        self.planes = planes_of(self.config["planes"], ctx, where)
         self.surface = contact_surface(ctx, self.config["resolution"], where)
         k = self.config["stiffness"]
         self.k = float(1e3 * ctx.youngs_modulus / ctx.length if k is None else k)

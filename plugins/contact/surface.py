@@ -88,8 +88,9 @@ def contact_surface(ctx, resolution: int, where: str) -> ContactSurface:
     return ContactSurface(basis=Bw, triangles=t.astype(np.int32), rest=Xw, areas=areas)
 
 
-def planes_of(config: list, unit: float, where: str) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[(point [m] (3,), unit normal (3,))]`` of a ``planes`` parameter (model units)."""
+def planes_of(config: list, ctx, where: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(point [m] (3,), unit normal (3,))]`` of a ``planes`` parameter (scene coordinates, model units), the
+    points about the model-local origin like every position of the mechanics."""
     out = []
     for i, p in enumerate(config):
         n = np.asarray(p["normal"], dtype=float)
@@ -99,5 +100,5 @@ def planes_of(config: list, unit: float, where: str) -> list[tuple[np.ndarray, n
         point = np.asarray(p["point"], dtype=float)
         if not np.all(np.isfinite(point)):
             raise SmemError(f"{where}.planes[{i}].point: must be finite, got {p['point']}")
-        out.append((point * unit, n / norm))
+        out.append((ctx.disc_model.local(point) * ctx.unit, n / norm))
     return out

@@ -15,6 +15,14 @@ kept, which is exact for affine maps of rational surfaces. Only maps with
 ``det L > 0`` are accepted: a mirror would turn the model's normals inward.
 When the scene's ``length_unit`` disagrees with the unit the file declares
 (after ``scale``), the model gets a warning naming both.
+
+Model-local origin: right after placement (before ``refine``), the model is moved to be
+about :func:`local_origin` (its bounding-box centre rounded to a multiple of a power of two
+well above its size; 0 near the coordinate origin), which ``Model.origin`` records; refinement,
+preprocessing and the simulation run on these local coordinates, so a model far away moves as
+the same model at the origin, and the writers get the model and positions with the origin
+added back (:meth:`~smem_core.geometry.Model.in_scene_coordinates`; docs/design.md,
+"Model-local origin").
 """
 from __future__ import annotations
 
@@ -154,6 +162,47 @@ def _placed(load):
     return wrapper
 
 
+#: the local origin is a multiple of ``s = 2**LOCAL_ORIGIN_BITS`` times the model size rounded up to a power of two
+LOCAL_ORIGIN_BITS = 4
+
+
+def local_origin(model: Model) -> np.ndarray:
+    """(3,) the model-local origin [model units]: the centre of the control points' bounding box
+    rounded to a multiple ``n s`` of ``s = 2**(floor(log2(size)) + 1 + LOCAL_ORIGIN_BITS)`` (size: the box
+    diagonal), per coordinate, and 0 where ``|n| < 2`` (always for a centre less than 24 sizes from 0).
+
+    Positions ``x - origin`` of a model far away keep the digits that its deformation changes
+    (an absolute coordinate of 1e6 m has a resolution of 1.2e-10 m). ``x - origin`` is exact:
+    a non-zero coordinate ``n s`` of the origin is a multiple of the spacing of the doubles near
+    ``x``, has its sign, and ``|x - n s| <= 17 s / 32 < |x|``. So a model whose coordinates are
+    exactly those of a model at the origin plus a multiple of ``s`` (``|n| >= 2``) gets the
+    other's coordinates bit for bit.
+    """
+    cp = model.control_points()
+    if cp.size == 0 or not np.all(np.isfinite(cp)):
+        return np.zeros(3)  # nothing to centre (the model's own checks report bad coordinates)
+    lo, hi = cp.min(axis=0), cp.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    centre = 0.5 * lo + 0.5 * hi  # no overflow for huge coordinates
+    if not size > 0:
+        return np.zeros(3)  # a point: nothing deforms
+    step = math.ldexp(1.0, math.frexp(size)[1] + LOCAL_ORIGIN_BITS)  # 2**e > size, times 16
+    n = np.round(centre / step)  # a division by a power of two: exact
+    return np.where(np.abs(n) >= 2, n * step, 0.0) + 0.0  # + 0.0: no -0.0
+
+
+def to_local(model: Model, origin: np.ndarray) -> Model:
+    """``model`` with every control point moved by ``-origin`` (3,) [model units] and ``origin`` added to
+    its ``Model.origin`` (the same model in scene coordinates); the model itself for a zero origin.
+    Unit, source, warnings and refinement are kept."""
+    origin = np.asarray(origin, dtype=float).reshape(3)
+    if not np.any(origin):
+        return model
+    moved = model.with_control_points(model.control_points() - origin)
+    total = tuple(float(x) for x in np.asarray(model.origin, dtype=float) + origin)
+    return replace(moved, refinement=model.refinement, origin=total)
+
+
 class GeometrySource(Stage):
     """Produces the model (list of parts) of a scene."""
 
@@ -190,11 +239,14 @@ class GeometrySource(Stage):
         model they return is placed by ``scale`` and ``transform`` (see :meth:`place`)."""
 
     def place(self, model: Model) -> Model:
-        """``model`` moved by this stage's ``scale`` and ``transform``, labelled with the scene's length unit
-        (with a warning if the unit the model declares disagrees)."""
+        """``model`` moved by this stage's ``scale`` and ``transform``, then about its :func:`local_origin`
+        (``Model.origin``), then refined; labelled with the scene's length unit (with a warning if the unit
+        the model declares disagrees)."""
         scale = float(self.config.get("scale", 1.0))
         pl = placement(scale, self.config.get("transform"))
+        model = model.in_scene_coordinates()
         out = model if pl is None else model.transformed(*pl)
+        out = to_local(out, local_origin(out))  # before refine: knot insertion on local coordinates
         warnings = list(out.warnings)
         declared, scene = model.length_unit, self.scene_length_unit
         unit = declared if scale == 1.0 else None  # scaled: the declared unit no longer holds
