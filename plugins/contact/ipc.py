@@ -11,14 +11,13 @@ Young's modulus) so that the surfaces then stay ``dhat / 10`` apart, and
 doubled (IPC's adaptive rule) while the distance keeps falling below 1e-9 of
 the model length. Continuous
 collision detection bounds every line-search step, so no iterate crosses a
-surface. Parts of the surface closer than ``self_exclusion`` at rest (the
-shared rims of adjacent patches) never collide with each other.
+surface. Parts of the surface closer than ``self_exclusion`` (default dhat)
+at rest, the rims where patches meet, never collide with each other.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from smem_core.errors import SmemError
 from smem_core.params import Param
@@ -51,8 +50,8 @@ class IpcContact(Term):
                           schema={"type": ["number", "null"], "exclusiveMinimum": 0}),
         "adaptive": Param("boolean", "double the barrier stiffness (up to 1e4 times) while the distance keeps "
                           "falling below 1e-9 of the model length (IPC's rule)", default=True),
-        "self_exclusion": Param("json", "surface points closer than this at rest never collide with each other "
-                                "(null: twice the longest tessellation edge plus dhat)", unit="model length",
+        "self_exclusion": Param("json", "parts of the surface closer than this at rest never collide with each other "
+                                "(the rims where patches meet); null: dhat", unit="model length",
                                 default=None, schema={"type": ["number", "null"], "minimum": 0}),
         "resolution": RESOLUTION_PARAM,
     }
@@ -69,14 +68,11 @@ class IpcContact(Term):
         edges = np.asfortranarray(ipctk.edges(faces), dtype=np.int32)
         mesh = ipctk.CollisionMesh(np.asfortranarray(s.rest), edges, faces, sp.csc_matrix(s.basis))
         mesh.planes = [ipctk.Hyperplane(n, p) for p, n in self.planes]
+        self.mesh = mesh
         if self.config["self_contact"]:
-            r = self.config["self_exclusion"]
-            r = 2.0 * s.edge_length + self.dhat if r is None else float(r) * ctx.unit
-            pairs = cKDTree(s.rest).query_pairs(r, output_type="ndarray")
-            mesh.can_collide = ipctk.make_sparse_filter({(int(i), int(j)): False for i, j in pairs}, True)
+            self._exclude_rest_contacts(ctx, where)
         else:
             mesh.can_collide = ipctk.make_vertex_patches_filter(np.zeros(s.rest.shape[0], dtype=np.int32))
-        self.mesh = mesh
         self.barrier = ipctk.BarrierPotential(self.dhat, 1.0)
         p = self.config["pressure"]
         self.pressure = float(0.1 * ctx.youngs_modulus if p is None else p)
@@ -84,10 +80,36 @@ class IpcContact(Term):
         self.kappa = self.kappa_max = None
         self.prev_distance = None
         self._kept = None
+        self._ccd = None
         bad = self.invalid(ctx.q0)
         if bad:
             raise SmemError(f"{where}: the model at rest {bad}; move the planes (or the model), or set "
                             "self_contact to false for a model whose parts overlap")
+
+    def _exclude_rest_contacts(self, ctx, where) -> None:
+        """Surface primitives closer than ``self_exclusion`` at rest are the same surface (the shared rims of
+        adjacent patches, whose tessellations need not match) and never collide: their vertex pairs are
+        filtered out. Repeated until the rest state has no pair that close (a filtered pair can expose another)."""
+        ipctk = _ipctk()
+        r = self.config["self_exclusion"]
+        r = self.dhat if r is None else float(r) * ctx.unit
+        rest = np.asfortranarray(self.surface.rest)
+        excluded: dict = {}
+        for _ in range(8):
+            cand = ipctk.Candidates()
+            cand.build(self.mesh, rest, r)
+            col = ipctk.NormalCollisions()
+            col.build(cand, self.mesh, rest, r)
+            pairs = set()
+            for c in range(len(col)):
+                ids = [int(i) for i in col[c].vertex_ids(self.mesh.edges, self.mesh.faces) if int(i) >= 0]
+                pairs.update((min(i, j), max(i, j)) for i in ids for j in ids if i != j)
+            pairs -= set(excluded)
+            if not pairs:
+                break
+            excluded.update({p: False for p in pairs})
+            self.mesh.can_collide = ipctk.make_sparse_filter(excluded, True)
+        self.excluded_pairs = len(excluded)
 
     def _collisions(self, q):
         """The vertices and the collision set at q (kept for the last q)."""
@@ -192,12 +214,25 @@ class IpcContact(Term):
         q = np.asarray(q, dtype=float).reshape(-1)
         V0 = np.asfortranarray(self.surface.vertices(q))
         V1 = np.asfortranarray(self.surface.vertices(q + np.asarray(dq, dtype=float).reshape(-1)))
-        return float(_ipctk().compute_collision_free_stepsize(self.mesh, V0, V1))
+        ipctk = _ipctk()
+        if self._ccd is None:
+            # additive CCD: conservative (0.9 of the time of impact), and on close, nearly parallel surfaces
+            # far cheaper than the default interval-root-finding one (Tight Inclusion took seconds per call)
+            self._ccd = ipctk.AdditiveCCD()
+        return float(ipctk.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, None, self._ccd))
 
     def report(self, q):
+        """``contacts`` (pairs closer than dhat), ``self_contacts`` (of them, surface-surface), ``min_distance_m``,
+        ``normal_force_N`` (the net force the obstacles exert: self-contact forces cancel in the sum),
+        ``pair_force_N`` (half the sum of the vertices' contact force magnitudes: each pair's force once) and the
+        barrier stiffness."""
         V, col = self._collisions(q)
+        out = {"contacts": len(col), "self_contacts": 0, "min_distance_m": None, "normal_force_N": 0.0,
+               "pair_force_N": 0.0, "barrier_stiffness": self.kappa}
         if not len(col):
-            return {"contacts": 0, "min_distance_m": None, "normal_force_N": 0.0, "barrier_stiffness": self.kappa}
+            return out
         f = -self._kappa() * np.asarray(self.barrier.gradient(col, self.mesh, V)).reshape(-1, 3)
-        return {"contacts": len(col), "min_distance_m": self.min_distance(q),
-                "normal_force_N": float(np.linalg.norm(f.sum(axis=0))), "barrier_stiffness": self.kappa}
+        out.update(self_contacts=len(col) - len(col.pv_collisions), min_distance_m=self.min_distance(q),
+                   normal_force_N=float(np.linalg.norm(f.sum(axis=0))),
+                   pair_force_N=float(0.5 * np.linalg.norm(f, axis=1).sum()))
+        return out

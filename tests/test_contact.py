@@ -1,0 +1,131 @@
+"""Contact terms (plugins/contact): IPC never lets the surfaces cross, penalty contact penetrates a little,
+both carry the weight at rest (expected values from force balance), runs resume exactly, bad planes are
+refused with the JSON path."""
+from __future__ import annotations
+
+import json
+
+import ipctk
+import numpy as np
+import pytest
+
+from smem_core.errors import SmemError
+from smem_core.geometry import Model
+from smem_core.simulation import build_system, simulate
+from smem_core.testing import make_stage
+from smem_plugins.geometry.generators import box
+from smem_plugins.geometry.model_io import write_model
+
+G = 9.8
+RHO = 1000.0
+FLOOR = [{"point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]}]
+
+
+def _drop_scene(term: dict, integrator: str, steps: int = 80) -> dict:
+    """A 0.2 x 0.1 x 0.1 m soft box 2 cm above the floor z = 0, under gravity."""
+    return {"geometry": {"type": "box", "lower": [0, 0, 0.02], "upper": [0.2, 0.1, 0.12], "degree": 2},
+            "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
+            "kinematics": {"formulation": "paper"},
+            "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": RHO}],
+            "loads": [{"type": "gravity", "acceleration": [0.0, 0.0, -G]}],
+            "terms": [term], "integrator": {"type": integrator, "dt": 0.01}, "steps": steps, "output": []}
+
+
+def _run(scene: dict, steps: int, settle: int = 0):
+    """The states of ``steps`` steps, then of ``settle`` steps ten times longer (backward Euler's damping
+    brings the body to rest)."""
+    system, _ = build_system(scene, cache=False)
+    integ = make_stage("integrator", scene["integrator"])
+    integ.setup(system, steps + settle)
+    st = integ.initial_state(system)
+    states = []
+    for k in range(steps + settle):
+        st = integ.step(system, st, dt=None if k < steps else 10 * scene["integrator"]["dt"])
+        states.append(st)
+    return system, states
+
+
+def test_ipc_keeps_a_dropped_box_above_the_floor_and_carries_its_weight():
+    system, states = _run(_drop_scene({"type": "ipc", "planes": FLOOR}, "newton_euler"), 80)
+    term = system.terms.terms[0]
+    lowest = [term.surface.vertices(s.q.reshape(-1))[:, 2].min() for s in states]
+    assert min(lowest) > 0.0  # not one iterate crossed the floor (CCD bounds every line-search step)
+    assert lowest[0] > 0.01 and lowest[-1] < term.dhat  # it fell and came to rest on the floor
+    r = term.report(states[-1].q.reshape(-1))
+    weight = RHO * 0.2 * 0.1 * 0.1 * G  # the box's mass from its exact volume
+    assert r["contacts"] > 0 and r["normal_force_N"] == pytest.approx(weight, rel=1e-4)
+    assert r["self_contacts"] == 0
+
+
+def test_penalty_contact_penetrates_and_carries_the_weight():
+    system, states = _run(_drop_scene({"type": "penalty_planes", "planes": FLOOR}, "linearly_implicit_euler"), 80)
+    term = system.terms.terms[0]
+    r = term.report(states[-1].q.reshape(-1))
+    weight = RHO * 0.2 * 0.1 * 0.1 * G
+    assert r["normal_force_N"] == pytest.approx(weight, rel=1e-4)
+    # it holds the box only by penetrating: the mean pressure is weight / area, k * depth on average
+    mean_depth = weight / (0.2 * 0.1) / term.k
+    assert 0.3 * mean_depth < r["max_penetration_m"] < 10 * mean_depth
+
+
+def _two_boxes(tmp_path):
+    lower = box((0, 0, 0), (0.2, 0.2, 0.1), degree=2)
+    upper = box((0.05, 0.05, 0.11), (0.15, 0.15, 0.16), degree=2)
+    path = tmp_path / "two_boxes.json"
+    write_model(Model(parts=lower.parts + upper.parts, source="two boxes"), path)
+    return {"geometry": {"type": "smem_json", "path": str(path)}, "kinematics": {"formulation": "paper"},
+            "quadrature": {"type": "raycast", "grid": [12, 12], "points_per_interval": 6},
+            "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": RHO}],
+            "terms": [{"type": "ipc", "dhat": 0.002}],
+            "boundary_conditions": [{"type": "pin", "region": {"parts": [0, 1, 2, 3, 4, 5]}}],
+            "loads": [{"type": "gravity", "acceleration": [0.0, 0.0, -G]}],
+            "integrator": {"type": "newton_euler", "dt": 0.01}, "steps": 40}
+
+
+def test_self_contact_stops_one_part_of_the_model_on_another(tmp_path):
+    scene = _two_boxes(tmp_path)
+    system, _ = build_system(scene, cache=False)
+    term = system.terms.terms[0]
+    q0 = system.q0.reshape(-1)
+    upper = np.arange(system.disc.part_offsets[6], system.n_control_points)
+    d = np.zeros((system.n_control_points, 3))
+    d[upper, 2] = -0.02  # the 1 cm gap is crossed at half of this step
+    assert 0.4 < term.max_step(q0, d.reshape(-1)) < 0.5
+    system, states = _run(scene, 30, settle=15)
+    term = system.terms.terms[0]
+    for s in states:
+        assert not ipctk.has_intersections(term.mesh, np.asfortranarray(term.surface.vertices(s.q.reshape(-1))))
+    last = states[-1].q.reshape(-1)
+    assert term.report(last)["self_contacts"] > 0
+    # at rest the contact force on the upper box balances the gravity force on it, up to the elastic and
+    # coupling forces the pinned box exerts through the paper formulation's blended fits, which reach across
+    # the 1 cm gap (measured 0.14 % of the weight; a body of its own would feel none)
+    g = term.gradient(last).reshape(-1, 3)
+    weight = -system.f_ext[upper, 2].sum()
+    assert weight == pytest.approx(RHO * 0.1 * 0.1 * 0.05 * G, rel=0.15)  # the quadrature's volume, roughly exact
+    assert -g[upper, 2].sum() == pytest.approx(weight, rel=5e-3)
+
+
+def test_a_resumed_contact_run_equals_an_uninterrupted_one(tmp_path):
+    scene = _drop_scene({"type": "ipc", "planes": FLOOR}, "newton_euler", steps=24)
+    scene["steps_per_frame"] = 4
+    path = tmp_path / "drop.json"
+    path.write_text(json.dumps(scene))
+    whole = simulate(str(path), tmp_path / "whole", cache=False, log=None)
+    first = simulate(str(path), tmp_path / "split", cache=False, log=None, stop_after_frame=3)
+    assert first.status == "stopped"
+    rest = simulate(str(path), tmp_path / "split", cache=False, log=None, resume=True)
+    assert rest.status == "finished" and whole.status == "finished"
+    np.testing.assert_array_equal(rest.state.q, whole.state.q)
+    frames = whole.summary["terms"]
+    assert [f["frame"] for f in frames] == list(range(7)) and frames[-1]["0:ipc"]["contacts"] > 0
+
+
+@pytest.mark.parametrize("plane, match", [
+    ({"point": [0.0, 0.0, 0.05], "normal": [0.0, 0.0, 1.0]}, r"\$\.terms\[0\].*behind planes\[0\]"),
+    ({"point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 0.0]}, r"\$\.terms\[0\]\.planes\[0\]\.normal"),
+])
+def test_a_bad_plane_is_refused_with_its_json_path(plane, match):
+    scene = _drop_scene({"type": "ipc", "planes": [plane]}, "newton_euler")
+    with pytest.raises(SmemError, match=match):
+        build_system(scene, cache=False)
