@@ -92,23 +92,27 @@ class LinearlyImplicitEuler(Integrator):
         constant = system.constant_hessian
         mode = self._mode(system)
         system.begin_step(q, v, state.t, h)
-        try:
-            if not constant:
-                system.linearise(q, 2)  # psi, P and dP/dF in one launch for this step
-            rhs = system.mass_apply(v) - h * system.potential_gradient(q)
-            T = None if constant and mode == "direct" else system.tangents(q)
-        except MaterialDomainError as exc:
-            raise StepError(k1, str(exc), _INVERTED) from None
         Qc = vc = None
         if cd.size:
             Qc, _ = system.prescribed(t1)
             Qc = Qc.reshape(-1)
             vc = (Qc - q[cd]) / h
-            if np.any(vc):
-                u = np.zeros(n)
-                u[cd] = vc
-                rhs -= system.apply_full(q, u, 1.0, h * h, tangents=T)
-        b = rhs[fd]
+        try:
+            if constant:
+                # K (q - q0) with the K assembled once: no F, material kernel or G^T P per step
+                b = system.mass_apply(v)[fd] - h * system.linear_gradient_free(q)
+                T = None if mode == "direct" else system.tangents(q)
+            else:
+                system.linearise(q, 2)  # psi, P and dP/dF in one launch for this step
+                b = (system.mass_apply(v) - h * system.potential_gradient(q))[fd]
+                T = system.tangents(q)
+        except MaterialDomainError as exc:
+            raise StepError(k1, str(exc), _INVERTED) from None
+        if vc is not None and np.any(vc):
+            u = np.zeros(n)
+            u[cd] = vc
+            b = b - (system.linear_apply_free(u, 1.0, h * h) if constant
+                     else system.apply_full(q, u, 1.0, h * h, tangents=T)[fd])
         try:
             if mode == "direct":
                 x = self._direct(system, ws, q, h, b, constant)
@@ -128,7 +132,7 @@ class LinearlyImplicitEuler(Integrator):
         if not constant:
             system.linearise(q1, 2)  # the next step's material evaluation, done now
         # a step that inverts a point (or leaves a term's domain) fails here, before its state is written
-        bad = system.invalid(q1) if not constant or system.terms else None
+        bad = system.invalid(q1, elastic=not constant) if not constant or system.terms else None
         if bad is not None:
             raise StepError(k1, f"the step left the admissible states: {bad}", _INVERTED)
         return State(q=q1.reshape(-1, 3), v=v1.reshape(-1, 3), t=t1, step=k1)

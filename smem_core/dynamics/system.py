@@ -41,6 +41,9 @@ from .terms import TermContext, TermSum
 KAPPA = 1.0
 KAPPA_MASS = 0.1
 
+#: a constant stiffness (:meth:`MechanicalSystem.linear_stiffness`) more than this fraction stored is kept dense
+DENSE_APPLY_FILL = 0.5
+
 
 @dataclass(eq=False)
 class MechanicalSystem:
@@ -385,7 +388,14 @@ class MechanicalSystem:
         if constant and key in self._cache:
             return self._cache[key]
         q = np.asarray(q, dtype=float).reshape(-1)
-        if self.dense:
+        if constant and not project and "linear_stiffness" in self._cache:
+            Kfa = self._cache["linear_stiffness"][0]  # its free columns: no second assembly
+            fd = self.free_dofs
+            if sp.issparse(Kfa):
+                K = Kfa[:, fd].toarray() if self.dense else sp.csr_matrix(Kfa[:, fd])
+            else:
+                K = Kfa[:, fd] if self.dense else sp.csr_matrix(Kfa[:, fd])
+        elif self.dense:
             K = self.elastic.dense_hessian(q, self.free, project)
             _add_kron(K, self._scalar_free("E_gamma"), 2.0)
         else:
@@ -394,6 +404,57 @@ class MechanicalSystem:
         if constant:
             self._cache[key] = K
         return K
+
+    def linear_stiffness(self) -> tuple:
+        """``(K_fa, g0)`` for constant-tangent materials: the elastic plus coupling force on the free DOFs is
+        ``K_fa (q - q0) + g0`` for every q, exactly in exact arithmetic (P is affine in F, F affine in q).
+
+        K_fa: the free rows (3 n_free, 3N) of the constant elastic plus coupling stiffness [N/m], CSR, or a
+        dense array where more than :data:`DENSE_APPLY_FILL` of it is stored (a dense product then reads
+        fewer bytes); g0 (3 n_free,): that force at the rest state [N] (zero for a stress-free material).
+        Assembled once; a step then costs one product instead of F, the material kernel and ``G^T P``.
+        Raises ValueError when a material's tangent is not constant.
+        """
+        kept = self._cache.get("linear_stiffness")
+        if kept is not None:
+            return kept
+        if not self.elastic.has_constant_hessian:
+            raise ValueError("linear_stiffness needs materials with a constant tangent (e.g. linear)")
+        q0 = self.q0.reshape(-1)
+        fd = self.free_dofs
+        K = sp.csr_matrix(sp.csr_matrix(self.elastic.hessian(q0)) + self.coupling.hessian(q0))[fd]
+        K.sort_indices()
+        if K.shape[0] and K.nnz > DENSE_APPLY_FILL * K.shape[0] * K.shape[1]:
+            K = K.toarray()
+        g0 = (self.elastic.gradient(q0) + self.coupling.gradient(q0))[fd]
+        kept = self._cache["linear_stiffness"] = (K, g0)
+        return kept
+
+    def linear_gradient_free(self, q: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
+        """``dV/dq`` on the free DOFs (3 n_free,) for constant-tangent materials, through
+        :meth:`linear_stiffness` (the scene's terms by their own gradient): equal to
+        ``potential_gradient(q)[free_dofs]`` up to round-off."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        K, g0 = self.linear_stiffness()
+        fd = self.free_dofs
+        g = K @ (q - self.q0.reshape(-1)) + g0 - self.external_force(load_factor)[fd]
+        if self.terms:
+            g += self.terms.gradient(q)[fd]
+        return g
+
+    def linear_apply_free(self, x: np.ndarray, a: float, b: float) -> np.ndarray:
+        """``((a M + b K) x)`` on the free DOFs (3 n_free,) for constant-tangent materials and terms with constant
+        Hessians (x flat (3N,)): the same as ``apply_full(q, x, a, b)[free_dofs]`` up to round-off, without the
+        material kernel."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        K, _ = self.linear_stiffness()
+        fd = self.free_dofs
+        out = a * self.mass_apply(x)[fd]
+        if b:
+            out += b * (K @ x)
+            if self.terms:
+                out += b * (self.terms_hessian(self.q0.reshape(-1)) @ x)[fd]
+        return out
 
     def matrix_free(self, q: np.ndarray, a: float, b: float, project: bool = False):
         """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR, see :meth:`stiffness_free`)."""
@@ -456,18 +517,20 @@ class MechanicalSystem:
         inverted)."""
         return self.elastic.tangents(np.asarray(q, dtype=float).reshape(-1))
 
-    def invalid(self, q: np.ndarray) -> str | None:
-        """None where q is admissible; else why not (inverted points, a term outside its domain)."""
+    def invalid(self, q: np.ndarray, elastic: bool = True) -> str | None:
+        """None where q is admissible; else why not (inverted points, a term outside its domain).
+        ``elastic`` False: the terms only (a constant-tangent material is quadratic, defined everywhere)."""
         q = np.asarray(q, dtype=float).reshape(-1)
         if not np.all(np.isfinite(q)):
             return "the positions are not finite"
-        r = self.elastic.evaluate(q, 1)
-        if not r.valid.all():
-            bad = np.flatnonzero(~r.valid)
-            return (f"{bad.size} of {r.valid.size} quadrature points are inverted (det F <= 0 where the material "
-                    f"is undefined; first points {bad[:5].tolist()})")
-        if not (np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P))):
-            return "the material energy or stress is not finite"
+        if elastic:
+            r = self.elastic.evaluate(q, 1)
+            if not r.valid.all():
+                bad = np.flatnonzero(~r.valid)
+                return (f"{bad.size} of {r.valid.size} quadrature points are inverted (det F <= 0 where the "
+                        f"material is undefined; first points {bad[:5].tolist()})")
+            if not (np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P))):
+                return "the material energy or stress is not finite"
         for i, term in enumerate(self.terms.terms):
             if not term.valid(q):
                 return f"$.terms[{i}] ({term.type}) is outside its domain (e.g. surfaces in contact or crossed)"
