@@ -1,6 +1,8 @@
 """Linear solves of the integrators: one factorisation per distinct matrix, reused while it is unchanged.
 
-:func:`factorize` picks the method from the size and fill of the matrix:
+:func:`factorize_cheapest` factors a matrix both densely and sparsely, times
+both, and keeps the cheaper (the integrators' ``factorization: measure``).
+:func:`factorize` with ``method="auto"`` picks the method from the size and fill of the matrix:
 
 - dense Cholesky (LAPACK through :func:`scipy.linalg.cho_factor`) when the
   matrix is small (at most :data:`DENSE_LIMIT` unknowns) or filled (more than
@@ -40,6 +42,8 @@ DENSE_LIMIT = 6000
 DENSE_FILL = 0.08
 #: never factor densely above this many unknowns (memory: 8 n^2 bytes per copy)
 DENSE_MAX = 12000
+#: :func:`factorize_cheapest` times a sparse factorisation only for matrices at most this full
+SPARSE_TRIAL_FILL = 0.3
 
 HAVE_CHOLMOD = importlib.util.find_spec("sksparse") is not None
 
@@ -151,6 +155,60 @@ def factorize(A, *, spd: bool | str = True, method: str = "auto", what: str = "t
     return Factorization(n, "splu", lu.solve)
 
 
+def factorize_cheapest(assemble, b: np.ndarray | None = None, *, solves_per_factorization: float, spd: bool | str = True,
+                       what: str = "the system matrix") -> tuple[Factorization, dict]:
+    """Factor a matrix densely and sparsely, time both, and keep the cheaper one.
+
+    assemble(fmt) -> the matrix, assembled for ``fmt`` ``"dense"`` (an array) or ``"sparse"`` (CSR); b (n,):
+    a right-hand side to time one solve with (None: ones). The cost of a method is its assembly and factorisation time
+    plus ``solves_per_factorization`` times its solve time [s]: what a factorisation costs over its life.
+    Dense is tried up to :data:`DENSE_MAX` unknowns; sparse where at most :data:`SPARSE_TRIAL_FILL` of the
+    matrix is stored (a fuller one fills its factor almost completely: measured here, a 3,447-unknown
+    stiffness 40 % full took SuperLU 2.7 s against LAPACK's 0.5 s, and solved 1.8 times slower). Where only
+    one is tried it is kept untimed against the other. Returns ``(factorisation, record)``; the record
+    (for the integrators' info) names the ``chosen`` format and per format its times or why it was skipped.
+    """
+    record: dict = {"solves_per_factorization": float(solves_per_factorization)}
+    trials: dict = {}
+    t0 = time.perf_counter()
+    S = assemble("sparse")
+    t_sparse_assembly = time.perf_counter() - t0
+    n = S.shape[0]
+    b = np.ones(n) if b is None else np.asarray(b, dtype=float)
+    fill = density(S) if sp.issparse(S) else 1.0
+    if not sp.issparse(S) or fill > SPARSE_TRIAL_FILL:
+        record["sparse"] = {"skipped": f"{100 * fill:.1f} % of the matrix stored (at most "
+                                      f"{100 * SPARSE_TRIAL_FILL:.0f} % is tried)", "fill": fill}
+    if n > DENSE_MAX:
+        record["dense"] = {"skipped": f"{n} unknowns (at most {DENSE_MAX} are factored densely)"}
+    candidates = [fmt for fmt in ("sparse", "dense") if fmt not in record]
+    if not candidates:
+        candidates = ["sparse"]
+    for fmt in candidates:
+        if fmt == "sparse":
+            A, t_asm = S, t_sparse_assembly
+        else:
+            t0 = time.perf_counter()
+            A = assemble("dense")
+            t_asm = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        f = factorize(A, spd=spd, method=fmt, what=what)
+        t_fac = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        f.solve(b)
+        t_sol = time.perf_counter() - t0
+        entry = {"kind": f.kind, "assembly_s": t_asm, "factor_s": t_fac, "solve_s": t_sol,
+                 "cost_s": t_asm + t_fac + float(solves_per_factorization) * t_sol}
+        if fmt == "sparse":
+            entry["fill"] = fill
+        record[fmt] = entry
+        trials[fmt] = f
+        del A
+    chosen = min(trials, key=lambda fmt: record[fmt]["cost_s"])
+    record["chosen"] = chosen
+    return trials[chosen], record
+
+
 class CachedSolver:
     """Solves with a sequence of matrices, factoring only when the matrix changes.
 
@@ -235,18 +293,26 @@ class LaggedSolver:
     iteration, so a run whose matrix changes little costs products with the
     matrix instead of factorisations.
 
+    ``method``: ``"auto"`` (:func:`choose_method`; ``assemble()`` takes no argument), ``"dense"`` or
+    ``"sparse"`` (``assemble(fmt)`` is asked for that format), or ``"measure"``: the first factorisation is
+    made both ways by :func:`factorize_cheapest` (a factorisation's life counted as ``max_iterations``
+    solves) and the cheaper format is kept for the run (:attr:`choice` records the times).
+
     The solutions agree with direct solves to ``rtol``; which steps refactor
     depends on measured times, so two runs agree to that tolerance, not bit for bit.
     """
 
     def __init__(self, *, max_iterations: int = 30, rtol: float = 1e-10, spd: bool | str = "try",
                  method: str = "auto", what: str = "the system matrix"):
+        if method not in ("auto", "dense", "sparse", "measure"):
+            raise ValueError(f"method must be 'auto', 'dense', 'sparse' or 'measure', got {method!r}")
         self.max_iterations = int(max_iterations)
         self.rtol = float(rtol)
         self.spd = spd
         self.method = method
         self.what = what
         self.factor: Factorization | None = None
+        self.choice: dict | None = None
         self.factorizations = 0
         self.iterations = 0
         self.last_iterations = 0
@@ -254,9 +320,23 @@ class LaggedSolver:
         self.refactor_seconds = 0.0
         self.excess_seconds = 0.0
 
-    def refactor(self, assemble) -> Factorization:
+    def refactor(self, assemble, b: np.ndarray | None = None) -> Factorization:
         t0 = time.perf_counter()
-        self.factor = factorize(assemble(), spd=self.spd, method=self.method, what=self.what)
+        if self.method == "measure" and self.choice is None:
+            self.factor, self.choice = factorize_cheapest(
+                assemble, b,
+                solves_per_factorization=self.max_iterations, spd=self.spd, what=self.what)
+            chosen = self.choice[self.choice["chosen"]]
+            self.refactor_seconds = chosen["assembly_s"] + chosen["factor_s"]
+            self.excess_seconds = 0.0
+            self.factorizations += 1
+            return self.factor
+        if self.method == "auto":
+            A, method = assemble(), "auto"
+        else:
+            method = self.choice["chosen"] if self.method == "measure" else self.method
+            A = assemble(method)
+        self.factor = factorize(A, spd=self.spd, method=method, what=self.what)
         self.refactor_seconds = time.perf_counter() - t0
         self.excess_seconds = 0.0
         self.factorizations += 1
@@ -287,7 +367,7 @@ class LaggedSolver:
             self.excess_seconds += dt * max(its - 1, 0) / max(its, 1)
             if info == 0 and np.all(np.isfinite(x)):
                 return x
-        F = self.refactor(assemble)
+        F = self.refactor(assemble, b)
         self.last_refactored = True
         return F.solve(b)
 

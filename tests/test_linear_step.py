@@ -122,3 +122,52 @@ def test_neo_hookean_trajectory_is_unchanged_to_the_cg_tolerance():
     got, info = _integrate(system, {"dt": 0.01}, 12)
     assert info["factorizations"] < 12  # the lagged solver reused a factorisation
     _assert_same_trajectory(got, ref, system.q0.reshape(-1), 1e-8)
+
+
+def _banded_spd(n, bandwidth, seed):
+    rng = np.random.default_rng(seed)
+    diags = [rng.standard_normal(n - k) * 0.1 for k in range(1, bandwidth + 1)]
+    B = sp.diags(diags, list(range(1, bandwidth + 1)), shape=(n, n))
+    return sp.csr_matrix(B + B.T + sp.identity(n) * 2.0 * bandwidth)
+
+
+def test_a_large_sparse_matrix_takes_the_sparse_path_and_a_small_full_one_the_dense():
+    from smem_core.linalg import factorize_cheapest
+
+    # 3,000 unknowns in a band of 5 (0.4 % stored): a sparse factorisation costs milliseconds, a dense one
+    # a LAPACK Cholesky of the whole (about 9 GFLOP)
+    A = _banded_spd(3000, 5, 0)
+    b = np.ones(3000)
+    asked = []
+
+    def assemble(fmt):
+        asked.append(fmt)
+        return A if fmt == "sparse" else A.toarray()
+
+    f, rec = factorize_cheapest(assemble, b, solves_per_factorization=30, spd=True)
+    assert rec["chosen"] == "sparse" and f.kind in ("cholmod", "splu")
+    assert rec["dense"]["cost_s"] > rec["sparse"]["cost_s"] and set(asked) == {"dense", "sparse"}
+    np.testing.assert_allclose(A @ f.solve(b), b, atol=1e-10)
+    # a full matrix is not tried sparsely (its fill is recorded as the reason)
+    D = _banded_spd(200, 199, 1)
+    f, rec = factorize_cheapest(lambda fmt: D if fmt == "sparse" else D.toarray(), None,
+                                solves_per_factorization=30)
+    assert rec["chosen"] == "dense" and "skipped" in rec["sparse"] and f.kind == "dense_cholesky"
+
+
+@pytest.mark.parametrize("material", ["linear", "neohookean"])
+def test_the_solver_choice_is_recorded_and_either_format_gives_the_same_trajectory(material):
+    mat = {"type": material, "youngs_modulus": 2e4, "poisson_ratio": 0.3}
+    runs = {}
+    for fmt in ("measure", "dense", "sparse"):
+        system = small_system(mat, conditions=[PIN], loads=[GRAVITY])
+        runs[fmt] = _integrate(system, {"dt": 0.01, "factorization": fmt}, 8)
+    choice = runs["measure"][1]["solver_choice"]
+    assert choice["chosen"] in ("dense", "sparse")
+    assert runs["measure"][1]["solver"] == choice[choice["chosen"]]["kind"]
+    assert runs["dense"][1]["solver"] == "dense_cholesky" and "solver_choice" not in runs["dense"][1]
+    assert runs["sparse"][1]["solver"] in ("cholmod", "splu")
+    # the choice only changes the round-off (linear) or the CG error (neo-Hookean, tolerance 1e-10)
+    rtol = 1e-10 if material == "linear" else 1e-8
+    _assert_same_trajectory(runs["sparse"][0], runs["dense"][0], system.q0.reshape(-1), rtol)
+    _assert_same_trajectory(runs["measure"][0], runs["dense"][0], system.q0.reshape(-1), rtol)

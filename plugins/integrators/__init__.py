@@ -2,10 +2,13 @@
 
 - ``linearly_implicit_euler``: ``(M + h^2 K(q)) v+ = M v - h dV/dq(q)``,
   ``q+ = q + h v+``; one linear solve per step. With a constant stiffness
-  (linear materials) and a constant step the factorisation is made once; with
+  (linear materials, terms with constant Hessians) and a constant step the
+  factorisation is made once, and the elastic and coupling force is
+  ``K (q - q0)`` with the K assembled once (no material kernel per step); with
   a varying one the solve is conjugate gradients preconditioned with the last
   factorisation, refactored when CG stops converging fast
-  (:class:`~smem_core.linalg.LaggedSolver`).
+  (:class:`~smem_core.linalg.LaggedSolver`). Dense or sparse factorisation is
+  chosen by timing both on the first one (``factorization``: ``measure``).
 - ``newton_euler``: backward Euler as the minimisation of
   ``1/(2 h^2) |q+ - q - h v|_M^2 + V(q+)``, Newton's method on PSD-projected
   Hessians with a backtracking line search, to a relative tolerance. Newton starts
@@ -23,7 +26,7 @@ import scipy.sparse as sp
 from smem_core import hookimpl
 from smem_core.energies.elastic import MaterialDomainError
 from smem_core.errors import SmemError
-from smem_core.linalg import CachedSolver, LaggedSolver, SingularMatrixError, factorize
+from smem_core.linalg import CachedSolver, LaggedSolver, SingularMatrixError, factorize, factorize_cheapest
 from smem_core.params import Param
 from smem_core.stages import Integrator
 from smem_core.stages.integrator import State, StepError
@@ -58,6 +61,14 @@ class LinearlyImplicitEuler(Integrator):
             "auto: factor once for a constant stiffness, else lagged; direct: factor every new matrix; "
             "lagged: conjugate gradients preconditioned with the last factorisation",
             default="auto", choices=("auto", "direct", "lagged"),
+        ),
+        "factorization": Param(
+            "string",
+            "how M + dt^2 K is factored: measure: on the first factorisation time a dense (LAPACK) and a sparse "
+            "one (CHOLMOD where scikit-sparse is installed, else SuperLU) and keep the cheaper over the "
+            "factorisation's life (its assembly, factorisation and expected solves; recorded in the integrator's "
+            "info as solver_choice); dense; sparse",
+            default="measure", choices=("measure", "dense", "sparse"),
         ),
         "cg_iterations": Param("integer", "lagged solver: CG iterations after which the matrix is refactored",
                                default=30, minimum=1),
@@ -137,14 +148,27 @@ class LinearlyImplicitEuler(Integrator):
             raise StepError(k1, f"the step left the admissible states: {bad}", _INVERTED)
         return State(q=q1.reshape(-1, 3), v=v1.reshape(-1, 3), t=t1, step=k1)
 
-    @staticmethod
-    def _direct(system, ws, q, h, b, constant):
+    def _direct(self, system, ws, q, h, b, constant):
         info = ws.setdefault("info", {"factorizations": 0, "solves": 0})
         kept = ws.get("direct")
         if constant and kept is not None and kept[0] == h:
             f = kept[1]  # the constant matrix of this dt, factored before
         else:
-            f = factorize(system.matrix_free(q, 1.0, h * h), spd="try", what="M + dt^2 K")
+            fmt = self.config["factorization"]
+            choice = ws.get("solver_choice")
+
+            def assemble(fm):
+                return system.matrix_free(q, 1.0, h * h, fmt=fm)
+
+            if fmt == "measure" and choice is None:
+                # a constant matrix is solved with for the rest of the run, a varying one once
+                life = max(int(ws.get("steps") or 1) - int(info["solves"]), 1) if constant else 1
+                f, choice = factorize_cheapest(assemble, b, solves_per_factorization=life, spd="try",
+                                               what="M + dt^2 K")
+                ws["solver_choice"] = info["solver_choice"] = choice
+            else:
+                fm = choice["chosen"] if fmt == "measure" else fmt
+                f = factorize(assemble(fm), spd="try", method=fm, what="M + dt^2 K")
             info["factorizations"] += 1
             ws["direct"] = (h, f) if constant else None
         info["solves"] += 1
@@ -155,8 +179,8 @@ class LinearlyImplicitEuler(Integrator):
         solver = ws.get("lagged")
         if solver is None:
             solver = ws["lagged"] = LaggedSolver(max_iterations=int(self.config["cg_iterations"]),
-                                                 rtol=float(self.config["cg_tolerance"]),
-                                                 spd="try", what="M + dt^2 K")
+                                                 rtol=float(self.config["cg_tolerance"]), spd="try",
+                                                 method=self.config["factorization"], what="M + dt^2 K")
         n = system.n_dofs
         fd = system.free_dofs
 
@@ -165,11 +189,13 @@ class LinearlyImplicitEuler(Integrator):
             u[fd] = xf
             return system.apply_full(q, u, 1.0, h * h, tangents=T)[fd]
 
-        x = solver.solve(apply, b, lambda: system.matrix_free(q, 1.0, h * h))
+        x = solver.solve(apply, b, lambda fmt=None: system.matrix_free(q, 1.0, h * h, fmt=fmt))
         info = ws.setdefault("info", {})
         info.update(factorizations=solver.factorizations, cg_iterations=solver.iterations,
                     last_cg_iterations=solver.last_iterations, refactored=solver.last_refactored,
                     solver=solver.factor.kind if solver.factor else None)
+        if solver.choice is not None:
+            info["solver_choice"] = solver.choice
         info["solves"] = info.get("solves", 0) + 1
         return x
 

@@ -371,20 +371,32 @@ class MechanicalSystem:
         return out
 
     # ------------------------------------------------------------------ reduced matrices
-    def _scalar_free(self, name: str) -> np.ndarray | sp.csr_matrix:
-        """A scalar matrix restricted to the free control points (dense when the system is dense)."""
-        key = "free_" + name
+    def _scalar_free(self, name: str, dense: bool | None = None) -> np.ndarray | sp.csr_matrix:
+        """A scalar matrix restricted to the free control points (dense: as an array; None: when the system
+        is :attr:`dense`)."""
+        dense = self.dense if dense is None else bool(dense)
+        key = ("free_" + name, dense)
         out = self._cache.get(key)
         if out is None:
             A = getattr(self, name)[self.free][:, self.free]
-            out = self._cache[key] = A.toarray() if self.dense else sp.csr_matrix(A)
+            out = self._cache[key] = A.toarray() if dense else sp.csr_matrix(A)
         return out
 
-    def stiffness_free(self, q: np.ndarray, project: bool = False):
-        """Reduced stiffness ``K_ff`` (elastic Hessian plus ``2 E_gamma (x) I3``) at q: a dense array
-        when :attr:`dense`, else CSR. Constant stiffness (linear materials) is computed once."""
+    def _format(self, fmt: str | None) -> bool:
+        """Whether reduced matrices of format ``fmt`` (None, "auto", "dense", "sparse") are dense arrays."""
+        if fmt in (None, "auto"):
+            return self.dense
+        if fmt not in ("dense", "sparse"):
+            raise ValueError(f"fmt must be None, 'auto', 'dense' or 'sparse', got {fmt!r}")
+        return fmt == "dense"
+
+    def stiffness_free(self, q: np.ndarray, project: bool = False, fmt: str | None = None):
+        """Reduced stiffness ``K_ff`` (elastic Hessian plus ``2 E_gamma (x) I3``) at q, (3 n_free, 3 n_free):
+        a dense array for ``fmt`` "dense", CSR for "sparse", None: dense when :attr:`dense`. Constant
+        stiffness (linear materials) is computed once per format."""
+        dense = self._format(fmt)
         constant = self.elastic.has_constant_hessian
-        key = ("K_free", bool(project))  # the built-in terms only: the scene's terms are added by matrix_free
+        key = ("K_free", bool(project), dense)  # the built-in terms only: the scene's terms are added by matrix_free
         if constant and key in self._cache:
             return self._cache[key]
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -392,15 +404,15 @@ class MechanicalSystem:
             Kfa = self._cache["linear_stiffness"][0]  # its free columns: no second assembly
             fd = self.free_dofs
             if sp.issparse(Kfa):
-                K = Kfa[:, fd].toarray() if self.dense else sp.csr_matrix(Kfa[:, fd])
+                K = Kfa[:, fd].toarray() if dense else sp.csr_matrix(Kfa[:, fd])
             else:
-                K = Kfa[:, fd] if self.dense else sp.csr_matrix(Kfa[:, fd])
-        elif self.dense:
+                K = Kfa[:, fd] if dense else sp.csr_matrix(Kfa[:, fd])
+        elif dense:
             K = self.elastic.dense_hessian(q, self.free, project)
-            _add_kron(K, self._scalar_free("E_gamma"), 2.0)
+            _add_kron(K, self._scalar_free("E_gamma", True), 2.0)
         else:
             K = sp.csr_matrix(self.elastic.sparse_free_hessian(q, self.free, project)
-                              + kron3(self._scalar_free("E_gamma")) * 2.0)
+                              + kron3(self._scalar_free("E_gamma", False)) * 2.0)
         if constant:
             self._cache[key] = K
         return K
@@ -456,15 +468,16 @@ class MechanicalSystem:
                 out += b * (self.terms_hessian(self.q0.reshape(-1)) @ x)[fd]
         return out
 
-    def matrix_free(self, q: np.ndarray, a: float, b: float, project: bool = False):
-        """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR, see :meth:`stiffness_free`)."""
-        K = self.stiffness_free(q, project)
-        Ms = self._scalar_free("mass_scalar")
+    def matrix_free(self, q: np.ndarray, a: float, b: float, project: bool = False, fmt: str | None = None):
+        """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR by ``fmt``, see :meth:`stiffness_free`)."""
+        dense = self._format(fmt)
+        K = self.stiffness_free(q, project, "dense" if dense else "sparse")
+        Ms = self._scalar_free("mass_scalar", dense)
         H = None
         if self.terms and b:
             fd = self.free_dofs
             H = self.terms.hessian(np.asarray(q, dtype=float).reshape(-1), project)[fd][:, fd]
-        if self.dense:
+        if dense:
             A = b * K
             _add_kron(A, Ms, a)
             if H is not None:
