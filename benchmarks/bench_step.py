@@ -14,8 +14,12 @@ refactorisations: dense assembly and Cholesky).
 
 Results go to benchmarks/results/step.json with the machine, library
 versions and git commit. Targets: 650 DOFs under 30 ms, 3,600 DOFs under 600 ms.
+With ``--baseline REV`` the ``--cases`` (model:material) are timed with the
+code of git revision REV and with this tree, alternating, each run in a fresh
+process, into benchmarks/results/step_ab.json (speed-up = old / new medians).
 
-    python benchmarks/bench_step.py [--steps 30] [--warmup 5] [--only small|large]
+    python benchmarks/bench_step.py [--steps 30] [--warmup 5] [--only small|medium|large] [--material linear]
+    python benchmarks/bench_step.py --baseline REV --cases medium:neohookean,large:linear --reps 2
 """
 from __future__ import annotations
 
@@ -66,6 +70,7 @@ def _phases() -> dict:
     return {
         "material kernel (psi, P, dP/dF)": (materials, "evaluate_outputs"),
         "elastic + coupling gradient": (system.MechanicalSystem, "potential_gradient"),
+        "linear force K (q - q0) (constant stiffness)": (system.MechanicalSystem, "linear_gradient_free"),
         "lagged CG (total)": (scipy.sparse.linalg, "cg"),
         "  matrix-free products": (system.MechanicalSystem, "apply_full"),
         "  triangular solves (preconditioner)": (linalg.Factorization, "solve"),
