@@ -558,7 +558,8 @@ def _dynamic_skips(sc, data: dict, folder: Path, steps: int, integ_type: str, it
 
         def drop_all(system_, integ):
             integ.workspace(system_).data.pop("direct", None)
-            for key in [k for k in system_._cache if isinstance(k, tuple) and k[0] == "K_free"]:
+            for key in [k for k in system_._cache
+                        if (isinstance(k, tuple) and k[0] == "K_free") or k == "linear_stiffness"]:
                 del system_._cache[key]
 
         refac = _timed_steps(sc, steps, before_step=drop_factor)
