@@ -41,6 +41,9 @@ from .terms import TermContext, TermSum
 KAPPA = 1.0
 KAPPA_MASS = 0.1
 
+#: a constant stiffness (:meth:`MechanicalSystem.linear_stiffness`) more than this fraction stored is kept dense
+DENSE_APPLY_FILL = 0.5
+
 
 @dataclass(eq=False)
 class MechanicalSystem:
@@ -368,42 +371,113 @@ class MechanicalSystem:
         return out
 
     # ------------------------------------------------------------------ reduced matrices
-    def _scalar_free(self, name: str) -> np.ndarray | sp.csr_matrix:
-        """A scalar matrix restricted to the free control points (dense when the system is dense)."""
-        key = "free_" + name
+    def _scalar_free(self, name: str, dense: bool | None = None) -> np.ndarray | sp.csr_matrix:
+        """A scalar matrix restricted to the free control points (dense: as an array; None: when the system
+        is :attr:`dense`)."""
+        dense = self.dense if dense is None else bool(dense)
+        key = ("free_" + name, dense)
         out = self._cache.get(key)
         if out is None:
             A = getattr(self, name)[self.free][:, self.free]
-            out = self._cache[key] = A.toarray() if self.dense else sp.csr_matrix(A)
+            out = self._cache[key] = A.toarray() if dense else sp.csr_matrix(A)
         return out
 
-    def stiffness_free(self, q: np.ndarray, project: bool = False):
-        """Reduced stiffness ``K_ff`` (elastic Hessian plus ``2 E_gamma (x) I3``) at q: a dense array
-        when :attr:`dense`, else CSR. Constant stiffness (linear materials) is computed once."""
+    def _format(self, fmt: str | None) -> bool:
+        """Whether reduced matrices of format ``fmt`` (None, "auto", "dense", "sparse") are dense arrays."""
+        if fmt in (None, "auto"):
+            return self.dense
+        if fmt not in ("dense", "sparse"):
+            raise ValueError(f"fmt must be None, 'auto', 'dense' or 'sparse', got {fmt!r}")
+        return fmt == "dense"
+
+    def stiffness_free(self, q: np.ndarray, project: bool = False, fmt: str | None = None):
+        """Reduced stiffness ``K_ff`` (elastic Hessian plus ``2 E_gamma (x) I3``) at q, (3 n_free, 3 n_free):
+        a dense array for ``fmt`` "dense", CSR for "sparse", None: dense when :attr:`dense`. Constant
+        stiffness (linear materials) is computed once per format."""
+        dense = self._format(fmt)
         constant = self.elastic.has_constant_hessian
-        key = ("K_free", bool(project))  # the built-in terms only: the scene's terms are added by matrix_free
+        key = ("K_free", bool(project), dense)  # the built-in terms only: the scene's terms are added by matrix_free
         if constant and key in self._cache:
             return self._cache[key]
         q = np.asarray(q, dtype=float).reshape(-1)
-        if self.dense:
+        if constant and not project and "linear_stiffness" in self._cache:
+            Kfa = self._cache["linear_stiffness"][0]  # its free columns: no second assembly
+            fd = self.free_dofs
+            if sp.issparse(Kfa):
+                K = Kfa[:, fd].toarray() if dense else sp.csr_matrix(Kfa[:, fd])
+            else:
+                K = Kfa[:, fd] if dense else sp.csr_matrix(Kfa[:, fd])
+        elif dense:
             K = self.elastic.dense_hessian(q, self.free, project)
-            _add_kron(K, self._scalar_free("E_gamma"), 2.0)
+            _add_kron(K, self._scalar_free("E_gamma", True), 2.0)
         else:
             K = sp.csr_matrix(self.elastic.sparse_free_hessian(q, self.free, project)
-                              + kron3(self._scalar_free("E_gamma")) * 2.0)
+                              + kron3(self._scalar_free("E_gamma", False)) * 2.0)
         if constant:
             self._cache[key] = K
         return K
 
-    def matrix_free(self, q: np.ndarray, a: float, b: float, project: bool = False):
-        """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR, see :meth:`stiffness_free`)."""
-        K = self.stiffness_free(q, project)
-        Ms = self._scalar_free("mass_scalar")
+    def linear_stiffness(self) -> tuple:
+        """``(K_fa, g0)`` for constant-tangent materials: the elastic plus coupling force on the free DOFs is
+        ``K_fa (q - q0) + g0`` for every q, exactly in exact arithmetic (P is affine in F, F affine in q).
+
+        K_fa: the free rows (3 n_free, 3N) of the constant elastic plus coupling stiffness [N/m], CSR, or a
+        dense array where more than :data:`DENSE_APPLY_FILL` of it is stored (a dense product then reads
+        fewer bytes); g0 (3 n_free,): that force at the rest state [N] (zero for a stress-free material).
+        Assembled once; a step then costs one product instead of F, the material kernel and ``G^T P``.
+        Raises ValueError when a material's tangent is not constant.
+        """
+        kept = self._cache.get("linear_stiffness")
+        if kept is not None:
+            return kept
+        if not self.elastic.has_constant_hessian:
+            raise ValueError("linear_stiffness needs materials with a constant tangent (e.g. linear)")
+        q0 = self.q0.reshape(-1)
+        fd = self.free_dofs
+        K = sp.csr_matrix(sp.csr_matrix(self.elastic.hessian(q0)) + self.coupling.hessian(q0))[fd]
+        K.sort_indices()
+        if K.shape[0] and K.nnz > DENSE_APPLY_FILL * K.shape[0] * K.shape[1]:
+            K = K.toarray()
+        g0 = (self.elastic.gradient(q0) + self.coupling.gradient(q0))[fd]
+        kept = self._cache["linear_stiffness"] = (K, g0)
+        return kept
+
+    def linear_gradient_free(self, q: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
+        """``dV/dq`` on the free DOFs (3 n_free,) for constant-tangent materials, through
+        :meth:`linear_stiffness` (the scene's terms by their own gradient): equal to
+        ``potential_gradient(q)[free_dofs]`` up to round-off."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        K, g0 = self.linear_stiffness()
+        fd = self.free_dofs
+        g = K @ (q - self.q0.reshape(-1)) + g0 - self.external_force(load_factor)[fd]
+        if self.terms:
+            g += self.terms.gradient(q)[fd]
+        return g
+
+    def linear_apply_free(self, x: np.ndarray, a: float, b: float) -> np.ndarray:
+        """``((a M + b K) x)`` on the free DOFs (3 n_free,) for constant-tangent materials and terms with constant
+        Hessians (x flat (3N,)): the same as ``apply_full(q, x, a, b)[free_dofs]`` up to round-off, without the
+        material kernel."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        K, _ = self.linear_stiffness()
+        fd = self.free_dofs
+        out = a * self.mass_apply(x)[fd]
+        if b:
+            out += b * (K @ x)
+            if self.terms:
+                out += b * (self.terms_hessian(self.q0.reshape(-1)) @ x)[fd]
+        return out
+
+    def matrix_free(self, q: np.ndarray, a: float, b: float, project: bool = False, fmt: str | None = None):
+        """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR by ``fmt``, see :meth:`stiffness_free`)."""
+        dense = self._format(fmt)
+        K = self.stiffness_free(q, project, "dense" if dense else "sparse")
+        Ms = self._scalar_free("mass_scalar", dense)
         H = None
         if self.terms and b:
             fd = self.free_dofs
             H = self.terms.hessian(np.asarray(q, dtype=float).reshape(-1), project)[fd][:, fd]
-        if self.dense:
+        if dense:
             A = b * K
             _add_kron(A, Ms, a)
             if H is not None:
@@ -456,18 +530,20 @@ class MechanicalSystem:
         inverted)."""
         return self.elastic.tangents(np.asarray(q, dtype=float).reshape(-1))
 
-    def invalid(self, q: np.ndarray) -> str | None:
-        """None where q is admissible; else why not (inverted points, a term outside its domain)."""
+    def invalid(self, q: np.ndarray, elastic: bool = True) -> str | None:
+        """None where q is admissible; else why not (inverted points, a term outside its domain).
+        ``elastic`` False: the terms only (a constant-tangent material is quadratic, defined everywhere)."""
         q = np.asarray(q, dtype=float).reshape(-1)
         if not np.all(np.isfinite(q)):
             return "the positions are not finite"
-        r = self.elastic.evaluate(q, 1)
-        if not r.valid.all():
-            bad = np.flatnonzero(~r.valid)
-            return (f"{bad.size} of {r.valid.size} quadrature points are inverted (det F <= 0 where the material "
-                    f"is undefined; first points {bad[:5].tolist()})")
-        if not (np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P))):
-            return "the material energy or stress is not finite"
+        if elastic:
+            r = self.elastic.evaluate(q, 1)
+            if not r.valid.all():
+                bad = np.flatnonzero(~r.valid)
+                return (f"{bad.size} of {r.valid.size} quadrature points are inverted (det F <= 0 where the "
+                        f"material is undefined; first points {bad[:5].tolist()})")
+            if not (np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P))):
+                return "the material energy or stress is not finite"
         for i, term in enumerate(self.terms.terms):
             if not term.valid(q):
                 return f"$.terms[{i}] ({term.type}) is outside its domain (e.g. surfaces in contact or crossed)"
