@@ -351,7 +351,9 @@ def check_term(cls, config: dict | None = None, *, states: Callable | None = Non
     The term is built from ``config`` (its scene object without ``type``; defaults filled) and bound to
     :func:`small_system` of ``model``. ``states(system) -> [q (3N,) [m], ...]`` gives the states it is
     checked at (default: the rest state and two random perturbations of 1 % of the model length); a
-    term that acts only near contact should pass states where it is active. At each state: the term is
+    term that acts only near contact should pass states where it is active. An entry may be a pair
+    ``(q_start, q)``: the step then starts at q_start (``begin_step``, dt = 0.01 s) and the term is checked
+    at q (a lagged term, e.g. friction, away from the state it was lagged at). At each state: the term is
     valid and finite there; gradient and Hessian pass :func:`check_energy` (finite differences,
     symmetry, the projected Hessian PSD, ``constant_hessian`` honest); ``max_step`` along random
     directions is in (0, 1] (exactly 1 unless ``bounds_steps``) and every sampled point of the step it
@@ -377,8 +379,10 @@ def check_term(cls, config: dict | None = None, *, states: Callable | None = Non
                        for _ in range(2)]
     rep.check(len(qs) > 0, "states() gave no state")
     for i, q in enumerate(qs):
+        start, q = (q if isinstance(q, tuple) else (q, q))
         q = np.asarray(q, dtype=float).reshape(-1)
-        term.begin_step(q, np.zeros_like(q), 0.0, 1e-2)
+        start = np.asarray(start, dtype=float).reshape(-1)
+        term.begin_step(start, np.zeros_like(start), 0.0, 1e-2)
         if not rep.check(bool(term.valid(q)) and np.isfinite(term.value(q)),
                          f"state {i}: the term is not valid (or not finite) there"):
             continue

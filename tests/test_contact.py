@@ -129,3 +129,37 @@ def test_a_bad_plane_is_refused_with_its_json_path(plane, match):
     scene = _drop_scene({"type": "ipc", "planes": [plane]}, "newton_euler")
     with pytest.raises(SmemError, match=match):
         build_system(scene, cache=False)
+
+
+def _incline(mu: float, degrees: float = 15.0) -> dict:
+    """The box resting 1 mm above the floor with gravity tilted by ``degrees`` (an incline, in its frame)."""
+    th = np.radians(degrees)
+    scene = _drop_scene({"type": "ipc", "planes": FLOOR, "friction": mu}, "newton_euler", steps=60)
+    scene["geometry"] = {"type": "box", "lower": [0, 0, 0.001], "upper": [0.2, 0.1, 0.101], "degree": 2}
+    scene["loads"] = [{"type": "gravity", "acceleration": [G * np.sin(th), 0.0, -G * np.cos(th)]}]
+    return scene
+
+
+def test_friction_slides_a_box_down_an_incline_at_coulombs_acceleration():
+    """mu = 0.1 < tan 15 deg: the box slides with a = g (sin t - mu cos t) (Coulomb friction, constant once it
+    slides; backward Euler integrates a constant force exactly)."""
+    system, states = _run(_incline(0.1), 60)
+    m = system.report["mass_kg"]
+    vx = [system.momentum(s.v.reshape(-1))[0] / m for s in states]
+    a = (vx[59] - vx[39]) / (20 * 0.01)
+    th = np.radians(15.0)
+    assert a == pytest.approx(G * (np.sin(th) - 0.1 * np.cos(th)), rel=1e-6)
+
+
+def test_stiction_holds_a_box_on_an_incline():
+    """mu = 0.5 > tan 15 deg: the box stays; friction carries the weight's slope component m g sin t, and what
+    is left of the motion is IPC's smoothed creep, slower than friction_velocity."""
+    system, states = _run(_incline(0.5), 60)
+    term = system.terms.terms[0]
+    m = system.report["mass_kg"]
+    th = np.radians(15.0)
+    vx = system.momentum(states[-1].v.reshape(-1))[0] / m
+    assert abs(vx) < term.eps_v
+    r = term.report(states[-1].q.reshape(-1))
+    assert r["friction_force_N"] == pytest.approx(m * G * np.sin(th), rel=1e-3)
+    assert r["normal_force_N"] == pytest.approx(m * G * np.cos(th), rel=1e-3)

@@ -21,20 +21,32 @@ def _near_rest(system):
     return [q0, q0 + 1e-4 * rng.standard_normal(q0.size)]
 
 
+def _sliding(system):
+    """Steps that start at rest and slide 0.1 mm/s (inside friction's smooth static range) or move at random."""
+    rng = np.random.default_rng(1)
+    q0 = system.q0.reshape(-1)
+    slide = np.zeros((q0.size // 3, 3))
+    slide[:, 0], slide[:, 1] = 1e-6, -0.5e-6  # over check_term's dt = 0.01 s
+    return [(q0, q0 + slide.reshape(-1)), (q0, q0 + 1e-5 * rng.standard_normal(q0.size))]
+
+
+#: per registered term type, the cases ``(config, states, h)`` it is checked in; h is the finite-difference step
+#: [m] (None: check_term's default), small for friction, whose smooth static range is eps_v dt = 2.4e-6 m here
 CONFIGS = {
-    "spring_to_point": ({"region": {"box": [[-1, -1, -1], [0.05, 1, 1]]}, "stiffness": 500.0,
-                         "offset": [0.0, 0.0, 0.01]}, None),
-    "penalty_planes": ({"planes": [{"point": [0.0, 0.0, 0.002], "normal": [0.0, 0.0, 1.0]}]}, None),
-    "ipc": (_NEAR_FLOOR, _near_rest),
+    "spring_to_point": [({"region": {"box": [[-1, -1, -1], [0.05, 1, 1]]}, "stiffness": 500.0,
+                          "offset": [0.0, 0.0, 0.01]}, None, None)],
+    "penalty_planes": [({"planes": [{"point": [0.0, 0.0, 0.002], "normal": [0.0, 0.0, 1.0]}]}, None, None)],
+    "ipc": [(_NEAR_FLOOR, _near_rest, None), ({**_NEAR_FLOOR, "friction": 0.5}, _sliding, 1e-8)],
 }
+CASES = [(name, i) for name in get_registry().types("term") for i in range(max(len(CONFIGS.get(name, [])), 1))]
 
 
-@pytest.mark.parametrize("name", get_registry().types("term"))
-def test_every_registered_term_passes_check_term(name):
-    if name not in CONFIGS or CONFIGS[name][0] is None:
+@pytest.mark.parametrize("name, case", CASES)
+def test_every_registered_term_passes_check_term(name, case):
+    if name not in CONFIGS:
         pytest.fail(f'term "{name}" has no configuration in tests/test_terms.py CONFIGS: add one where it is active')
-    config, states = CONFIGS[name]
-    check_term(get_registry().get("term", name), config, states=states)
+    config, states, h = CONFIGS[name][case]
+    check_term(get_registry().get("term", name), config, states=states, h=h)
 
 
 def test_check_term_catches_a_wrong_gradient():
@@ -49,7 +61,7 @@ def test_check_term_catches_a_wrong_gradient():
             return 1.1 * super().gradient(q)
 
     with pytest.raises(AssertionError, match="gradient"):
-        check_term(Wrong, CONFIGS["spring_to_point"][0])
+        check_term(Wrong, CONFIGS["spring_to_point"][0][0])
 
 
 def test_check_term_catches_a_step_bound_that_lets_the_surface_cross():

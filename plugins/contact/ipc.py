@@ -53,6 +53,13 @@ class IpcContact(Term):
         "self_exclusion": Param("json", "parts of the surface closer than this at rest never collide with each other "
                                 "(the rims where patches meet); null: dhat", unit="model length",
                                 default=None, schema={"type": ["number", "null"], "minimum": 0}),
+        "friction": Param("number", "Coulomb friction coefficient mu of every contact (0: frictionless); "
+                          "smoothed and lagged as in IPC: the normal forces and tangent bases are those at the start of "
+                          "each step. Dynamic integrators only (a static solve has no velocity)", default=0.0, minimum=0),
+        "friction_velocity": Param("json", "sliding speed below which friction is static (IPC's eps_v; smaller holds "
+                                   "stiction tighter and needs more Newton iterations); null: 1e-3 model lengths per "
+                                   "second", unit="model length/s", default=None,
+                                   schema={"type": ["number", "null"], "exclusiveMinimum": 0}),
         "resolution": RESOLUTION_PARAM,
     }
 
@@ -74,6 +81,11 @@ class IpcContact(Term):
         else:
             mesh.can_collide = ipctk.make_vertex_patches_filter(np.zeros(s.rest.shape[0], dtype=np.int32))
         self.barrier = ipctk.BarrierPotential(self.dhat, 1.0)
+        self.mu = float(self.config["friction"])
+        ev = self.config["friction_velocity"]
+        self.eps_v = float(1e-3 * ctx.length if ev is None else ev * ctx.unit)
+        self.friction = ipctk.FrictionPotential(self.eps_v) if self.mu > 0 else None
+        self._lagged = None  # (V at the step's start, dt, tangential collisions)
         p = self.config["pressure"]
         self.pressure = float(0.1 * ctx.youngs_modulus if p is None else p)
         self.adaptive = bool(self.config["adaptive"])
@@ -148,8 +160,31 @@ class IpcContact(Term):
             self.kappa = self.kappa_max = self.kappa_for(self.pressure)
             if self.adaptive:
                 self.kappa_max = 1e4 * self.kappa
-        if not self.adaptive:
+        if self.adaptive:
+            self._adapt(q)
+        self._lag_friction(q, dt)
+
+    def _lag_friction(self, q, dt) -> None:
+        """Friction's lagged data for the step from q: the tangent bases and normal force magnitudes of the
+        contacts there (IPC's lagged friction), and the positions the step's sliding is measured from."""
+        self._lagged = None
+        if self.friction is None or not dt:
             return
+        ipctk = _ipctk()
+        V, col = self._collisions(q)
+        tcol = ipctk.TangentialCollisions()
+        if len(col):
+            tcol.build(self.mesh, V, col, ipctk.BarrierPotential(self.dhat, float(self.kappa)), self.mu)
+        self._lagged = (np.array(V), float(dt), tcol)
+
+    def _velocities(self, q):
+        V0, dt, _ = self._lagged
+        return np.asfortranarray((self.surface.vertices(q) - V0) / dt)
+
+    def _friction_active(self) -> bool:
+        return self._lagged is not None and len(self._lagged[2]) > 0
+
+    def _adapt(self, q) -> None:
         d = self.min_distance(q)
         if self.prev_distance is not None and np.isfinite(d) and np.isfinite(self.prev_distance):
             # IPC's rule: doubled while the distance keeps falling below 1e-9 of the model length
@@ -192,23 +227,35 @@ class IpcContact(Term):
         if not self.valid(q):
             return float("inf")
         V, col = self._collisions(q)
-        return self._kappa() * float(self.barrier(col, self.mesh, V)) if len(col) else 0.0
+        e = self._kappa() * float(self.barrier(col, self.mesh, V)) if len(col) else 0.0
+        if self._friction_active():
+            # the incremental potential of friction: dt D(v), v = (x - x_t) / dt, whose x-gradient is D'(v)
+            e += self._lagged[1] * float(self.friction(self._lagged[2], self.mesh, self._velocities(q)))
+        return e
 
     def gradient(self, q):
         V, col = self._collisions(q)
-        if not len(col):
-            return np.zeros(np.asarray(q).size)
-        return self._kappa() * np.asarray(self.mesh.to_full_dof(self.barrier.gradient(col, self.mesh, V))).reshape(-1)
+        g = np.zeros(np.asarray(q).size)
+        if len(col):
+            g += self._kappa() * np.asarray(self.mesh.to_full_dof(self.barrier.gradient(col, self.mesh, V))).reshape(-1)
+        if self._friction_active():
+            gf = self.friction.gradient(self._lagged[2], self.mesh, self._velocities(q))
+            g += np.asarray(self.mesh.to_full_dof(gf)).reshape(-1)
+        return g
 
     def hessian(self, q, project=False):
         ipctk = _ipctk()
         V, col = self._collisions(q)
         n = np.asarray(q).size
-        if not len(col):
+        if not len(col) and not self._friction_active():
             return sp.csr_matrix((n, n))
         how = ipctk.PSDProjectionMethod.CLAMP if project else ipctk.PSDProjectionMethod.NONE
-        H = self.barrier.hessian(col, self.mesh, V, project_hessian_to_psd=how)
-        return sp.csr_matrix(self.mesh.to_full_dof(H)) * self._kappa()
+        H = sp.csr_matrix(self.mesh.to_full_dof(self.barrier.hessian(col, self.mesh, V, project_hessian_to_psd=how)))
+        H = H * self._kappa()
+        if self._friction_active():
+            Hf = self.friction.hessian(self._lagged[2], self.mesh, self._velocities(q), project_hessian_to_psd=how)
+            H = H + sp.csr_matrix(self.mesh.to_full_dof(Hf)) / self._lagged[1]
+        return sp.csr_matrix(H)
 
     def max_step(self, q, dq):
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -228,11 +275,14 @@ class IpcContact(Term):
         barrier stiffness."""
         V, col = self._collisions(q)
         out = {"contacts": len(col), "self_contacts": 0, "min_distance_m": None, "normal_force_N": 0.0,
-               "pair_force_N": 0.0, "barrier_stiffness": self.kappa}
+               "pair_force_N": 0.0, "friction_force_N": 0.0, "barrier_stiffness": self.kappa}
         if not len(col):
             return out
         f = -self._kappa() * np.asarray(self.barrier.gradient(col, self.mesh, V)).reshape(-1, 3)
         out.update(self_contacts=len(col) - len(col.pv_collisions), min_distance_m=self.min_distance(q),
                    normal_force_N=float(np.linalg.norm(f.sum(axis=0))),
                    pair_force_N=float(0.5 * np.linalg.norm(f, axis=1).sum()))
+        if self._friction_active():
+            ff = -np.asarray(self.friction.gradient(self._lagged[2], self.mesh, self._velocities(q))).reshape(-1, 3)
+            out["friction_force_N"] = float(np.linalg.norm(ff.sum(axis=0)))
         return out
