@@ -59,6 +59,11 @@ SECTIONS: dict[str, dict[str, Param]] = {
                        "steps would take days even at a millisecond a step)", default=100, minimum=0, maximum=10 ** 8),
         "steps_per_frame": Param("integer", "time steps between written frames (frame 0 is the initial state)",
                                  default=1, minimum=1),
+        "initial_velocity": Param("vector3", "velocity of the model at t = 0 (a rigid translation; pinned points "
+                                  "follow their conditions)", unit="m/s", default=[0.0, 0.0, 0.0]),
+        "initial_angular_velocity": Param("vector3", "angular velocity of the model at t = 0 about its centre of mass "
+                                          "(a rigid rotation, added to initial_velocity)", unit="rad/s",
+                                          default=[0.0, 0.0, 0.0]),
         "length_unit": Param(
             "string",
             "the model's length unit; materials, gravity and forces stay in SI units (Pa, kg/m^3, m/s^2, N), "

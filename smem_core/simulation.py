@@ -212,7 +212,8 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
             kappa=float(coupling.get("kappa", 1.0)), kappa_mass=float(coupling.get("kappa_mass", 0.1)),
             length=coupling.get("length"), error=coupling.get("error", "blend"),
             kappa_held=float(coupling.get("kappa_held", 1e4)),
-            terms=sc.stages("terms"), load_model=lambda: _scene_model(sc),
+            terms=sc.stages("terms"), load_model=lambda: _scene_model(sc), base_dir=str(sc.base_dir),
+            initial_velocity=sc.get("initial_velocity"), initial_angular_velocity=sc.get("initial_angular_velocity"),
         )
     return system, pre
 

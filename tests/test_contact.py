@@ -163,3 +163,34 @@ def test_stiction_holds_a_box_on_an_incline():
     r = term.report(states[-1].q.reshape(-1))
     assert r["friction_force_N"] == pytest.approx(m * G * np.sin(th), rel=1e-3)
     assert r["normal_force_N"] == pytest.approx(m * G * np.cos(th), rel=1e-3)
+
+
+def _floor_obj(path, z: float = -1.0):
+    """A 2 m square of two triangles at height z, normal +z, written with meshio."""
+    import meshio
+
+    X = np.array([[-1.0, -1.0, z], [1.0, -1.0, z], [1.0, 1.0, z], [-1.0, 1.0, z]])
+    meshio.write_points_cells(str(path), X, [("triangle", np.array([[0, 1, 2], [0, 2, 3]]))])
+
+
+def test_a_triangle_mesh_obstacle_placed_by_a_transform_holds_the_box(tmp_path):
+    _floor_obj(tmp_path / "floor.obj")
+    scene = _drop_scene({"type": "ipc", "self_contact": False,
+                         "obstacles": [{"path": "floor.obj", "transform": {"translate": [0.0, 0.0, 1.0]}}]},
+                        "newton_euler", steps=60)
+    path = tmp_path / "drop.json"
+    path.write_text(json.dumps(scene))
+    run = simulate(str(path), tmp_path / "out", cache=False, log=None)
+    assert run.status == "finished"
+    term = run.system.terms.terms[0]
+    assert len(run.summary["terms"]) == 61  # a report per frame
+    z = term.surface.vertices(run.state.q.reshape(-1))[:, 2]
+    assert 0.0 < z.min() < term.dhat  # on the floor the transform put at z = 0, not through it
+    r = run.summary["terms"][-1]["0:ipc"]
+    assert r["normal_force_N"] == pytest.approx(RHO * 0.2 * 0.1 * 0.1 * G, rel=1e-3)
+
+
+def test_a_missing_obstacle_file_is_refused_with_its_json_path(tmp_path):
+    scene = _drop_scene({"type": "ipc", "obstacles": [{"path": str(tmp_path / "nothing.stl")}]}, "newton_euler")
+    with pytest.raises(SmemError, match=r"\$\.terms\[0\]\.obstacles\[0\]\.path: .*nothing\.stl: no such file"):
+        build_system(scene, cache=False)

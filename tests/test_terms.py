@@ -124,3 +124,26 @@ def test_a_step_bounding_term_is_refused_by_the_linearly_implicit_euler():
     system, _ = build_system(scene, cache=False)
     with pytest.raises(SmemError, match=r"\$\.terms\[0\].*newton_euler"):
         make_stage("integrator", scene["integrator"]).setup(system, 1)
+
+
+def test_an_initial_rigid_velocity_has_the_momentum_of_the_body_and_keeps_it():
+    """initial_velocity v and initial_angular_velocity w about the centre of mass c: the momentum at t = 0 is
+    m v exactly (sum of rho dV (v + w x (X - c)) = m v), and without loads backward Euler keeps it (the internal
+    forces sum to zero)."""
+    scene = {"geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
+             "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
+             "kinematics": {"formulation": "paper"},
+             "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": 1000.0}],
+             "initial_velocity": [0.5, -0.2, 1.0], "initial_angular_velocity": [0.0, 0.0, 3.0],
+             "integrator": {"type": "newton_euler", "dt": 0.01}, "steps": 10}
+    system, _ = build_system(scene, cache=False)
+    integ = make_stage("integrator", scene["integrator"])
+    integ.setup(system, 10)
+    st = integ.initial_state(system)
+    m = system.report["mass_kg"]
+    np.testing.assert_allclose(system.momentum(st.v.reshape(-1)), m * np.array([0.5, -0.2, 1.0]), rtol=1e-12,
+                               atol=1e-12 * m)
+    assert np.ptp(st.v[:, 0]) > 0.1  # the rotation about z is there: the points move differently in x
+    for _ in range(10):
+        st = integ.step(system, st)
+    np.testing.assert_allclose(system.momentum(st.v.reshape(-1)), m * np.array([0.5, -0.2, 1.0]), rtol=1e-8)

@@ -23,7 +23,7 @@ from smem_core.errors import SmemError
 from smem_core.params import Param
 from smem_core.stages import Term
 
-from .surface import PLANES_PARAM, RESOLUTION_PARAM, contact_surface, planes_of
+from .surface import OBSTACLES_PARAM, PLANES_PARAM, RESOLUTION_PARAM, contact_surface, obstacle_meshes, planes_of
 
 
 def _ipctk():
@@ -41,6 +41,7 @@ class IpcContact(Term):
     bounds_steps = True
     params = {
         "planes": PLANES_PARAM,
+        "obstacles": OBSTACLES_PARAM,
         "self_contact": Param("boolean", "also keep the model's surface from passing through itself", default=True),
         "dhat": Param("json", "distance at which the barrier starts; null: 1e-3 of the model length",
                       unit="model length", default=None, schema={"type": ["number", "null"], "exclusiveMinimum": 0}),
@@ -71,15 +72,30 @@ class IpcContact(Term):
         self.planes = planes_of(self.config["planes"], ctx, where)
         s = self.surface = contact_surface(ctx, self.config["resolution"], where)
         self.dhat = float(1e-3 * ctx.length if self.config["dhat"] is None else self.config["dhat"] * ctx.unit)
-        faces = np.asfortranarray(s.triangles, dtype=np.int32)
+        # obstacle meshes join the collision mesh as vertices the control points do not move (zero rows of the
+        # displacement map); obstacle-obstacle pairs are filtered out
+        self.n_model = s.rest.shape[0]
+        rest, tris, rows = [s.rest], [s.triangles.astype(np.int64)], [sp.csr_matrix(s.basis)]
+        n = self.n_model
+        for X, T in obstacle_meshes(self.config["obstacles"], ctx, where, ctx.base_dir):
+            rest.append(X)
+            tris.append(T + n)
+            rows.append(sp.csr_matrix((X.shape[0], s.basis.shape[1])))
+            n += X.shape[0]
+        self.obstacle_vertices = np.concatenate(rest[1:]) if len(rest) > 1 else np.zeros((0, 3))
+        self.basis = sp.csr_matrix(sp.vstack(rows))
+        faces = np.asfortranarray(np.concatenate(tris), dtype=np.int32)
         edges = np.asfortranarray(ipctk.edges(faces), dtype=np.int32)
-        mesh = ipctk.CollisionMesh(np.asfortranarray(s.rest), edges, faces, sp.csc_matrix(s.basis))
+        mesh = ipctk.CollisionMesh(np.asfortranarray(np.concatenate(rest)), edges, faces, sp.csc_matrix(self.basis))
         mesh.planes = [ipctk.Hyperplane(n, p) for p, n in self.planes]
         self.mesh = mesh
+        self._static = ipctk.make_static_obstacle_filter(self.n_model)
         if self.config["self_contact"]:
             self._exclude_rest_contacts(ctx, where)
         else:
-            mesh.can_collide = ipctk.make_vertex_patches_filter(np.zeros(s.rest.shape[0], dtype=np.int32))
+            # model vertices one patch (no self pairs), each obstacle vertex its own: model-obstacle pairs only
+            patches = np.concatenate([np.zeros(self.n_model), 1 + np.arange(self.obstacle_vertices.shape[0])])
+            mesh.can_collide = ipctk.make_vertex_patches_filter(patches.astype(np.int32)) & self._static
         self.barrier = ipctk.BarrierPotential(self.dhat, 1.0)
         self.mu = float(self.config["friction"])
         ev = self.config["friction_velocity"]
@@ -105,8 +121,9 @@ class IpcContact(Term):
         ipctk = _ipctk()
         r = self.config["self_exclusion"]
         r = self.dhat if r is None else float(r) * ctx.unit
-        rest = np.asfortranarray(self.surface.rest)
+        rest = np.asfortranarray(self._vertices(ctx.q0))
         excluded: dict = {}
+        self.mesh.can_collide = self._static
         for _ in range(8):
             cand = ipctk.Candidates()
             cand.build(self.mesh, rest, r)
@@ -120,7 +137,7 @@ class IpcContact(Term):
             if not pairs:
                 break
             excluded.update({p: False for p in pairs})
-            self.mesh.can_collide = ipctk.make_sparse_filter(excluded, True)
+            self.mesh.can_collide = ipctk.make_sparse_filter(excluded, True) & self._static
         self.excluded_pairs = len(excluded)
 
     def _collisions(self, q):
@@ -129,7 +146,7 @@ class IpcContact(Term):
         if self._kept is not None and np.array_equal(self._kept[0], q):
             return self._kept[1], self._kept[2]
         ipctk = _ipctk()
-        V = np.asfortranarray(self.surface.vertices(q))
+        V = np.asfortranarray(self._vertices(q))
         cand = ipctk.Candidates()
         cand.build(self.mesh, V, self.dhat)
         col = ipctk.NormalCollisions()
@@ -138,6 +155,11 @@ class IpcContact(Term):
         self._kept = (q.copy(), V, col)
         return V, col
 
+    def _vertices(self, q) -> np.ndarray:
+        """(nv + obstacle vertices, 3) collision-mesh vertices [m] at control points q (flat, metres)."""
+        V = self.surface.vertices(q)
+        return np.concatenate([V, self.obstacle_vertices]) if self.obstacle_vertices.size else V
+
     def invalid(self, q) -> str | None:
         """None where q is admissible; else what is wrong (a vertex on or below a plane, the surface crossed)."""
         V = self.surface.vertices(q)
@@ -145,8 +167,9 @@ class IpcContact(Term):
             s = (V - p) @ n
             if s.min() <= 0:
                 return f"has {int(np.sum(s <= 0))} surface points on or behind planes[{i}]"
-        if self.config["self_contact"] and _ipctk().has_intersections(self.mesh, np.asfortranarray(V)):
-            return "has a surface that passes through itself (or parts that overlap)"
+        if (self.config["self_contact"] or self.obstacle_vertices.size) and \
+                _ipctk().has_intersections(self.mesh, np.asfortranarray(self._vertices(q))):
+            return "has a surface that passes through itself or an obstacle (or parts that overlap)"
         return None
 
     def min_distance(self, q) -> float:
@@ -179,7 +202,7 @@ class IpcContact(Term):
 
     def _velocities(self, q):
         V0, dt, _ = self._lagged
-        return np.asfortranarray((self.surface.vertices(q) - V0) / dt)
+        return np.asfortranarray((self._vertices(q) - V0) / dt)
 
     def _friction_active(self) -> bool:
         return self._lagged is not None and len(self._lagged[2]) > 0
@@ -259,8 +282,8 @@ class IpcContact(Term):
 
     def max_step(self, q, dq):
         q = np.asarray(q, dtype=float).reshape(-1)
-        V0 = np.asfortranarray(self.surface.vertices(q))
-        V1 = np.asfortranarray(self.surface.vertices(q + np.asarray(dq, dtype=float).reshape(-1)))
+        V0 = np.asfortranarray(self._vertices(q))
+        V1 = np.asfortranarray(self._vertices(q + np.asarray(dq, dtype=float).reshape(-1)))
         ipctk = _ipctk()
         if self._ccd is None:
             # additive CCD: conservative (0.9 of the time of impact), and on close, nearly parallel surfaces
@@ -270,7 +293,8 @@ class IpcContact(Term):
 
     def report(self, q):
         """``contacts`` (pairs closer than dhat), ``self_contacts`` (of them, surface-surface), ``min_distance_m``,
-        ``normal_force_N`` (the net force the obstacles exert: self-contact forces cancel in the sum),
+        ``normal_force_N`` (the net force the planes and obstacles exert on the model: self-contact forces cancel
+        in the sum),
         ``pair_force_N`` (half the sum of the vertices' contact force magnitudes: each pair's force once) and the
         barrier stiffness."""
         V, col = self._collisions(q)
@@ -278,11 +302,13 @@ class IpcContact(Term):
                "pair_force_N": 0.0, "friction_force_N": 0.0, "barrier_stiffness": self.kappa}
         if not len(col):
             return out
-        f = -self._kappa() * np.asarray(self.barrier.gradient(col, self.mesh, V)).reshape(-1, 3)
+        # forces on the model's vertices (the obstacles' reactions left out)
+        f = -self._kappa() * np.asarray(self.barrier.gradient(col, self.mesh, V)).reshape(-1, 3)[:self.n_model]
         out.update(self_contacts=len(col) - len(col.pv_collisions), min_distance_m=self.min_distance(q),
                    normal_force_N=float(np.linalg.norm(f.sum(axis=0))),
                    pair_force_N=float(0.5 * np.linalg.norm(f, axis=1).sum()))
         if self._friction_active():
-            ff = -np.asarray(self.friction.gradient(self._lagged[2], self.mesh, self._velocities(q))).reshape(-1, 3)
+            ff = -np.asarray(self.friction.gradient(self._lagged[2], self.mesh,
+                                                     self._velocities(q))).reshape(-1, 3)[:self.n_model]
             out["friction_force_N"] = float(np.linalg.norm(ff.sum(axis=0)))
         return out

@@ -26,6 +26,18 @@ PLANES_PARAM = Param(
         "properties": {"point": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
                        "normal": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}}}},
 )
+OBSTACLES_PARAM = Param(
+    "json",
+    'static obstacle meshes: [{"path": "floor.obj", "scale": s, "transform": {...}}, ...]: triangle meshes read '
+    "with meshio (OBJ, STL, PLY, ...; paths relative to the scene file), placed like the geometry (scale, then the "
+    "transform of geometry.transform) in scene coordinates, model length units; they do not move",
+    default=[],
+    schema={"type": "array", "items": {
+        "type": "object", "additionalProperties": False, "required": ["path"],
+        "properties": {"path": {"type": "string", "minLength": 1},
+                       "scale": {"type": "number", "exclusiveMinimum": 0},
+                       "transform": {"type": ["object", "null"]}}}},
+)
 RESOLUTION_PARAM = Param("integer", "contact surface: tessellation subdivisions per knot span", default=4,
                          minimum=1, maximum=64)
 
@@ -101,4 +113,41 @@ def planes_of(config: list, ctx, where: str) -> list[tuple[np.ndarray, np.ndarra
         if not np.all(np.isfinite(point)):
             raise SmemError(f"{where}.planes[{i}].point: must be finite, got {p['point']}")
         out.append((ctx.disc_model.local(point) * ctx.unit, n / norm))
+    return out
+
+
+def obstacle_meshes(config: list, ctx, where: str, base_dir=None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(vertices (n, 3) [m] about the model-local origin, triangles (m, 3) int)]`` of an ``obstacles``
+    parameter; errors name the obstacle's JSON path and file."""
+    import os
+
+    import meshio
+
+    from smem_core.stages.geometry import placement
+
+    out = []
+    for i, ob in enumerate(config):
+        at = f"{where}.obstacles[{i}]"
+        path = ob["path"]
+        if base_dir is not None and not os.path.isabs(path):
+            path = os.path.join(base_dir, path)
+        if not os.path.isfile(path):
+            raise SmemError(f"{at}.path: {path}: no such file (a triangle mesh meshio reads: OBJ, STL, PLY, ...)")
+        try:
+            mesh = meshio.read(path)
+        except Exception as exc:  # meshio raises many types for unreadable files
+            raise SmemError(f"{at}.path: {path}: not a mesh meshio can read ({type(exc).__name__}: {exc})") from None
+        tris = [c.data for c in mesh.cells if c.type == "triangle"]
+        if not tris:
+            raise SmemError(f"{at}.path: {path}: has no triangles (cells: {[c.type for c in mesh.cells]})")
+        X = np.asarray(mesh.points, dtype=float)[:, :3]
+        if X.shape[1] < 3 or not np.all(np.isfinite(X)):
+            raise SmemError(f"{at}.path: {path}: the vertices must be finite 3-D points")
+        try:
+            pl = placement(float(ob.get("scale", 1.0)), ob.get("transform"))
+        except SmemError as exc:
+            raise SmemError(str(exc).replace("$.geometry.transform", f"{at}.transform")) from None
+        if pl is not None:
+            X = X @ pl[0].T + pl[1]
+        out.append((ctx.disc_model.local(X) * ctx.unit, np.concatenate(tris).astype(np.int64)))
     return out

@@ -83,6 +83,8 @@ class MechanicalSystem:
     report: dict = field(default_factory=dict)
     #: the scene's energy terms beyond elasticity, coupling and loads (:mod:`smem_core.stages.term`)
     terms: TermSum = field(default_factory=lambda: TermSum([], 0))
+    #: (N, 3) velocities of the control points at t = 0 [m/s] (zero unless the scene gives an initial motion)
+    v0: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     # ------------------------------------------------------------------ building
@@ -91,14 +93,18 @@ class MechanicalSystem:
               kappa: float = KAPPA, kappa_mass: float = KAPPA_MASS, length: float | None = None,
               error: str = "blend", kappa_held: float = 1e4,
               where: dict | None = None, terms: Sequence = (),
-              load_model=None) -> "MechanicalSystem":
+              load_model=None, base_dir: str | None = None, initial_velocity=None,
+              initial_angular_velocity=None) -> "MechanicalSystem":
         """Assemble the system of a discretisation (in model units, ``disc.unit`` metres each).
 
         materials / loads / conditions: stage instances; ``length``: the model length ``l`` in
         model units (default: the bounding-box diagonal). ``where``: JSON paths of the stage
         lists for messages (defaults ``$.materials``, ``$.loads``, ``$.boundary_conditions``, ``$.terms``).
         terms: the scene's :class:`~smem_core.stages.term.Term` stages, bound here; ``load_model``: a
-        callable returning the model (for terms that need its surfaces).
+        callable returning the model (for terms that need its surfaces); ``base_dir``: the scene's folder.
+        initial_velocity [m/s] / initial_angular_velocity [rad/s] (3,): the rigid motion of the model at t = 0
+        (about its centre of mass): the free control points' velocities at t = 0 (an affine map of the control
+        points is the same map of the surfaces).
         """
         where = {"materials": "$.materials", "loads": "$.loads", "boundary_conditions": "$.boundary_conditions",
                  "coupling": "$.coupling", "terms": "$.terms", **(where or {})}
@@ -207,15 +213,23 @@ class MechanicalSystem:
                           for m, idx in assignments],
             "external_force_N": f_ext.sum(axis=0).tolist(),
         }
+        v_lin = np.zeros(3) if initial_velocity is None else np.asarray(initial_velocity, dtype=float).reshape(3)
+        w_ang = np.zeros(3) if initial_angular_velocity is None else \
+            np.asarray(initial_angular_velocity, dtype=float).reshape(3)
+        for name, val in (("initial_velocity", v_lin), ("initial_angular_velocity", w_ang)):
+            if not np.all(np.isfinite(val)):
+                raise SmemError(f"$.{name}: must be finite, got {val.tolist()}")
+        centre = (rho * v) @ dm.points / float(rho @ v) if float(rho @ v) > 0 else dm.points.mean(axis=0)
+        v0 = v_lin + np.cross(w_ang, dm.q0 - centre)
         system = cls(disc=dm, disc_model=disc, unit=unit, assignments=assignments, densities=rho, elastic=elastic,
                      coupling=coupling, mass_rho=mass_rho, E_gamma=E_gamma, E_mu=E_mu, mass_scalar=mass_scalar,
                      f_ext=f_ext, prescriptions=prescriptions, fixed=fixed, free=free, gamma=gamma, mu=mu,
                      kappa=float(kappa), kappa_mass=float(kappa_mass), length=l_m, report=report,
-                     terms=TermSum(terms, 3 * N))
+                     terms=TermSum(terms, 3 * N), v0=v0)
         if terms:
             ctx = TermContext(disc=dm, disc_model=disc, unit=unit, length=l_m, force_scale=system.force_scale,
                               youngs_modulus=float(E_pt @ v / v.sum()), mass_kg=float(rho @ v), fixed=fixed,
-                              load_model=load_model)
+                              load_model=load_model, base_dir=base_dir)
             for i, term in enumerate(terms):
                 term.bind(ctx, f"{where['terms']}[{i}]")
             report["terms"] = [t.type for t in terms]
@@ -306,9 +320,10 @@ class MechanicalSystem:
 
     def initial_state_arrays(self, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Rest positions with the prescribed points where their motion puts them at time t, and
-        velocities (zero for the free points): ``(Q (N, 3), V (N, 3))`` [m, m/s]."""
+        velocities (the initial rigid motion v0 for the free points, zero unless the scene gives one):
+        ``(Q (N, 3), V (N, 3))`` [m, m/s]."""
         Q = self.q0.copy()
-        V = np.zeros_like(Q)
+        V = np.zeros_like(Q) if self.v0 is None else np.array(self.v0, dtype=float)
         if self.fixed.size:
             Q[self.fixed], V[self.fixed] = self.prescribed(t)
         return Q, V

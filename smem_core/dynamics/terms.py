@@ -33,6 +33,7 @@ class TermContext:
     fixed:        (c,) sorted indices of the prescribed control points
     load_model:   returns the model (:class:`~smem_core.geometry.Model`, model units) the
                   discretisation was built from; called only by terms that need the surfaces
+    base_dir:     the scene file's folder (relative file paths in a term's parameters are relative to it)
     """
 
     disc: Discretisation
@@ -44,6 +45,7 @@ class TermContext:
     mass_kg: float
     fixed: np.ndarray
     load_model: Callable[[], object] | None = None
+    base_dir: str | None = None
 
     @property
     def n_dofs(self) -> int:
