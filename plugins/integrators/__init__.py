@@ -1,4 +1,4 @@
-"""Built-in time integrators and the static solver (docs/design.md section 10.6).
+"""Built-in time integrators and the static solver (docs/design.md section 10.7).
 
 - ``linearly_implicit_euler``: ``(M + h^2 K(q)) v+ = M v - h dV/dq(q)``,
   ``q+ = q + h v+``; one linear solve per step. With a constant stiffness
