@@ -20,6 +20,7 @@ from .geometry import Model, Samples
 from .kinematics.deformation import expand_gamma, expand_gradient, gradients, operators, positions
 from .kinematics.fitting import Fit, build_fit
 from .kinematics.rest import RestGeometry, build_rest_geometry, open_edges
+from .kinematics.visibility import reduce_to_visible
 from .kinematics.weights import BlendingWeights
 from .stages.base import Stage
 from .stages.origins import OriginAssignment, OriginStrategy
@@ -264,6 +265,7 @@ def build_from_parts(
             shared_report = None
     with _timed(timings, "operators"):
         Gam, G = operators(fit, weights, quad.points, weight_gradients=bool(weight_gradients))
+        fit, visibility = reduce_to_visible(fit, Gam, quad.volumes, samples, weights.values, model.offsets())
     timings["total"] = float(sum(timings.values()))
 
     op, _ = open_edges(rest, OPEN_TOLERANCE * rest.size)
@@ -283,7 +285,8 @@ def build_from_parts(
         "weight_sparsity": weights.nonzero_fraction(),
         "weight_field": wfield.report(),
         "origins": dict(assignment.report),
-        "fit": {**fit.report(), "kind": fit_kind, **({"shared": shared_report} if shared_report else {})},
+        "fit": {**fit.report(), "kind": fit_kind, **({"shared": shared_report} if shared_report else {}),
+                "blind_directions": visibility["blind_directions"]},
         "weight_gradients": bool(weight_gradients),
         "warnings": list(model.warnings),
     }
