@@ -265,7 +265,9 @@ def build_from_parts(
             shared_report = None
     with _timed(timings, "operators"):
         Gam, G = operators(fit, weights, quad.points, weight_gradients=bool(weight_gradients))
-        fit, visibility = reduce_to_visible(fit, Gam, quad.volumes, samples, weights.values, model.offsets())
+        visibility = {"blind_directions": 0}
+        if fit_kind in ("shared", "shared_local"):  # the paper's per-part fits stay as published
+            fit, visibility = reduce_to_visible(fit, Gam, quad.volumes, samples, weights.values, model.offsets())
     timings["total"] = float(sum(timings.values()))
 
     op, _ = open_edges(rest, OPEN_TOLERANCE * rest.size)

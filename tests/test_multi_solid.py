@@ -196,3 +196,13 @@ def _quadratic(km):
     from smem_core.testing import control_points_for, quadratic_displacement
 
     return control_points_for(km, quadratic_displacement)
+
+
+def test_a_rule_too_coarse_to_see_a_quadratic_motion_is_refused(files):
+    # 2 x 2 rays of one point each: a quadratic of x vanishes at every point of the lower box, so the fits'
+    # quadratic motions cannot be told from the blind ones; the build names the parts and the remedy
+    from smem_core.errors import SmemError
+
+    coarse = {"type": "raycast_aligned", "grid": [2, 2], "transverse_points": 1, "points_per_interval": 1}
+    with pytest.raises(SmemError, match=r"parts \[0, 1, 2, 3, 4, 5\]: .*refine the quadrature"):
+        smem.build(_scene(files["two"], quadrature=coarse))

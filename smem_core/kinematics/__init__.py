@@ -5,6 +5,7 @@
 - :mod:`.rest`: the preprocessed rest geometry (samples, tessellation, ray caster)
 - :mod:`.fitting`: hierarchical shape-matching fits, the sparse operator ``Pi``
 - :mod:`.deformation`: the deformation map ``Gamma`` and its gradient ``G``
+- :mod:`.visibility`: the fit without the motions the deformation map does not carry
 
 The pipeline that runs them is :mod:`smem_core.pipeline`.
 """

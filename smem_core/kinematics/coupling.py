@@ -102,7 +102,10 @@ KERNEL_TOLERANCE = 1e-10
 
 def kernel_basis(Pi: sp.csr_matrix) -> np.ndarray:
     """(N, k) orthonormal basis of the kernel of the scalar fitting operator ``Pi`` (n_z, N): the control-point
-    motions that no part's polynomial sees (dense SVD)."""
+    motions that no part's polynomial sees (dense SVD). The error term holds these alone, so every other motion
+    must move the deformation map at some quadrature point: for the shared fits the pipeline removes the fit
+    motions that blend to zero there (:func:`~smem_core.kinematics.visibility.reduce_to_visible`), which puts
+    them in this kernel."""
     M = Pi.toarray() if sp.issparse(Pi) else np.asarray(Pi, dtype=float)
     _, s, Vt = np.linalg.svd(M, full_matrices=True)
     r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size else 0.0)))

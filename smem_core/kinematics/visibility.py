@@ -20,7 +20,12 @@ annihilates them and keeps every polynomial motion of every group of parts (a ri
 motion of each solid keeps its coefficients, so its energy stays zero and its reproduction exact). The
 deformation map at the quadrature points is unchanged (``Gamma R = Gamma`` there), and the removed motions
 now lie in the kernel of ``Pi``, where the error term holds them. Where no direction is blind (every study
-case), the fit is returned as it is.
+case and every scene of scenes/), the fit is returned as it is. The pipeline applies it to the shared fits
+(``kinematics.fit`` ``shared`` and ``shared_local``); the paper's per-part fits stay as published, its blended
+error term holding every surface motion by itself.
+
+Cost: dense, one SVD of each group's block of ``Pi`` and a Gram of ``Gamma`` (about 2 s at 1,368 control
+points and 23,708 quadrature points on one core).
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ..errors import SmemError
 from ..geometry import Samples
 from .fitting import _QUADRATIC, Fit
 
@@ -140,6 +146,12 @@ def reduce_to_visible(fit: Fit, Gamma: sp.csr_matrix, volumes: np.ndarray, sampl
         Q, _ = np.linalg.qr(polynomial_coefficients(fit, parts)[rows])
         Y = Zb - Q @ (Q.T @ Zb)
         M = Y.T @ Zb
+        em = np.linalg.eigvalsh(0.5 * (M + M.T))
+        if em[0] <= 1e-10 * max(float(np.linalg.eigvalsh(Zb.T @ Zb)[-1]), 1e-300):
+            # a polynomial motion is blind too: the rule has too few points in these parts to see a quadratic
+            raise SmemError(f"parts {parts.tolist()}: the quadrature points in them do not determine a quadratic "
+                            "motion (a polynomial motion of these parts vanishes at every point); refine the "
+                            "quadrature (quadrature.grid or quadrature.points_per_interval)")
         # R = I - Zb M^-1 Y^T: R Zb = 0, and R z = z for every polynomial motion z (Y^T z = 0)
         corr = -Zb @ np.linalg.solve(M, Y.T @ Pg)
         rr, cc = np.nonzero(corr)
