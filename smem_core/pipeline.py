@@ -288,7 +288,8 @@ def build_from_parts(
         "weight_field": wfield.report(),
         "origins": dict(assignment.report),
         "fit": {**fit.report(), "kind": fit_kind, **({"shared": shared_report} if shared_report else {}),
-                "blind_directions": visibility["blind_directions"]},
+                "blind_directions": visibility["blind_directions"],
+                "blind_polynomial_directions": visibility.get("blind_polynomial_directions", 0)},
         "weight_gradients": bool(weight_gradients),
         "warnings": list(model.warnings),
     }

@@ -198,11 +198,18 @@ def _quadratic(km):
     return control_points_for(km, quadratic_displacement)
 
 
-def test_a_rule_too_coarse_to_see_a_quadratic_motion_is_refused(files):
-    # 2 x 2 rays of one point each: a quadratic of x vanishes at every point of the lower box, so the fits'
-    # quadratic motions cannot be told from the blind ones; the build names the parts and the remedy
-    from smem_core.errors import SmemError
 
-    coarse = {"type": "raycast_aligned", "grid": [2, 2], "transverse_points": 1, "points_per_interval": 1}
-    with pytest.raises(SmemError, match=r"parts \[0, 1, 2, 3, 4, 5\]: .*refine the quadrature"):
-        smem.build(_scene(files["two"], quadrature=coarse))
+def test_a_rule_too_coarse_for_a_quadratic_keeps_that_quadratic_in_the_fit():
+    # two points along a 1 m beam: (x - a)(x - b) vanishes at every quadrature point, a polynomial motion as
+    # blind as the others; it stays in the fit (as before), and every polynomial motion keeps its coefficients
+    data = {"name": "coarse", "geometry": {"type": "slab_beam", "slabs": 2, "degree": 2},
+            "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 2},
+            "materials": [{"type": "linear", "youngs_modulus": 1e6}],
+            "integrator": {"type": "linearly_implicit_euler", "dt": 0.01}, "steps": 1, "output": []}
+    km = smem.build(data)
+    raw = _raw_fit(km)
+    assert km.report["fit"]["blind_polynomial_directions"] >= 1
+    assert _blind(km.fit, km.Gamma).shape[1] == km.report["fit"]["blind_polynomial_directions"]
+    rng = np.random.default_rng(4)
+    for q in (km.q0 @ rng.normal(size=(3, 3)).T + rng.normal(size=3), km.q0 + 10 * (_quadratic(km) - km.q0)):
+        np.testing.assert_allclose(km.Pi @ q, raw.Pi @ q, atol=1e-11 * np.abs(raw.Pi @ q).max())

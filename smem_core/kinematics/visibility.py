@@ -19,7 +19,10 @@ small solid (4 Gauss points per axis) adds more such motions (zero at its points
 annihilates them and keeps every polynomial motion of every group of parts (a rigid, affine or quadratic
 motion of each solid keeps its coefficients, so its energy stays zero and its reproduction exact). The
 deformation map at the quadrature points is unchanged (``Gamma R = Gamma`` there), and the removed motions
-now lie in the kernel of ``Pi``, where the error term holds them. Where no direction is blind (every study
+now lie in the kernel of ``Pi``, where the error term holds them. The test is on positions, what the mass
+sees: a direction with no position but a gradient at the points (a quadrature artefact) has no kinetic
+energy, and goes with its strain. A polynomial motion that no point sees either (a rule with two points along
+a beam misses ``(x - a)(x - b)``) cannot be removed without losing that polynomial, and stays (as before). Where no direction is blind (every study
 case and every scene of scenes/), the fit is returned as it is. The pipeline applies it to the shared fits
 (``kinematics.fit`` ``shared`` and ``shared_local``); the paper's per-part fits stay as published, its blended
 error term holding every surface motion by itself.
@@ -35,7 +38,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ..errors import SmemError
 from ..geometry import Samples
 from .fitting import _QUADRATIC, Fit
 
@@ -145,20 +147,25 @@ def reduce_to_visible(fit: Fit, Gamma: sp.csr_matrix, volumes: np.ndarray, sampl
         Zb = Ur @ vec[:, blind]  # (|rows|, b)
         Q, _ = np.linalg.qr(polynomial_coefficients(fit, parts)[rows])
         Y = Zb - Q @ (Q.T @ Zb)
-        M = Y.T @ Zb
-        em = np.linalg.eigvalsh(0.5 * (M + M.T))
-        if em[0] <= 1e-10 * max(float(np.linalg.eigvalsh(Zb.T @ Zb)[-1]), 1e-300):
-            # a polynomial motion is blind too: the rule has too few points in these parts to see a quadratic
-            raise SmemError(f"parts {parts.tolist()}: the quadrature points in them do not determine a quadratic "
-                            "motion (a polynomial motion of these parts vanishes at every point); refine the "
-                            "quadrature (quadrature.grid or quadrature.points_per_interval)")
-        # R = I - Zb M^-1 Y^T: R Zb = 0, and R z = z for every polynomial motion z (Y^T z = 0)
-        corr = -Zb @ np.linalg.solve(M, Y.T @ Pg)
+        # M = Zb^T (I - Q Q^T) Zb: a direction where it vanishes is a polynomial motion that no quadrature
+        # point sees either (a rule with two points along a beam misses (x - a)(x - b)); it stays in the fit
+        # as before, the rest go
+        em, Vm = np.linalg.eigh(Y.T @ Zb)
+        out = em > 1e-10 * max(float(np.linalg.eigvalsh(Zb.T @ Zb)[-1]), 1e-300)
+        kept_poly = int(np.count_nonzero(~out))
+        if not np.any(out):
+            removed.append({"parts": parts.tolist(), "directions": 0, "polynomial_directions": kept_poly,
+                            "quotients": []})
+            continue
+        Zb, Y, em = Zb @ Vm[:, out], Y @ Vm[:, out], em[out]
+        # R = I - Zb diag(em)^-1 Y^T: R Zb = 0, and R z = z for every polynomial motion z (Y^T z = 0)
+        corr = -Zb @ ((Y.T @ Pg) / em[:, None])
         rr, cc = np.nonzero(corr)
         corrections.append(sp.coo_matrix((corr[rr, cc], (rows[rr], cols[cc])), shape=Pi.shape))
-        removed.append({"parts": parts.tolist(), "directions": int(blind.sum()),
+        removed.append({"parts": parts.tolist(), "directions": int(out.sum()), "polynomial_directions": kept_poly,
                         "quotients": [float(x) for x in lam[blind]]})
-    report = {"blind_directions": int(sum(r["directions"] for r in removed)), "groups": removed}
+    report = {"blind_directions": int(sum(r["directions"] for r in removed)),
+              "blind_polynomial_directions": int(sum(r["polynomial_directions"] for r in removed)), "groups": removed}
     if not corrections:
         return fit, report
     Pi_r = sp.csr_matrix(Pi + sum(corrections))
