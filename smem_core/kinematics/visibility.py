@@ -22,8 +22,8 @@ deformation map at the quadrature points is unchanged (``Gamma R = Gamma`` there
 now lie in the kernel of ``Pi``, where the error term holds them. The test is on positions, what the mass
 sees: a direction with no position but a gradient at the points (a quadrature artefact) has no kinetic
 energy, and goes with its strain. A polynomial motion that no point sees either (a rule with two points along
-a beam misses ``(x - a)(x - b)``) cannot be removed without losing that polynomial, and stays (as before). Where no direction is blind (every study
-case and every scene of scenes/), the fit is returned as it is. The pipeline applies it to the shared fits
+a beam misses ``(x - a)(x - b)``) cannot be removed without losing that polynomial, and stays (as before).
+Where no direction is blind (every study case and every scene of scenes/), the fit is returned as it is. The pipeline applies it to the shared fits
 (``kinematics.fit`` ``shared`` and ``shared_local``); the paper's per-part fits stay as published, its blended
 error term holding every surface motion by itself.
 
