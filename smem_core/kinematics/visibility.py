@@ -23,9 +23,9 @@ now lie in the kernel of ``Pi``, where the error term holds them. The test is on
 sees: a direction with no position but a gradient at the points (a quadrature artefact) has no kinetic
 energy, and goes with its strain. A polynomial motion that no point sees either (a rule with two points along
 a beam misses ``(x - a)(x - b)``) cannot be removed without losing that polynomial, and stays (as before).
-Where no direction is blind (every study case and every scene of scenes/), the fit is returned as it is. The pipeline applies it to the shared fits
-(``kinematics.fit`` ``shared`` and ``shared_local``); the paper's per-part fits stay as published, its blended
-error term holding every surface motion by itself.
+Where no direction is blind (every study case and every scene of scenes/), the fit is returned as it is.
+The pipeline applies it to the shared fits (``kinematics.fit`` ``shared`` and ``shared_local``); the paper's
+per-part fits stay as published, its blended error term holding every surface motion by itself.
 
 Cost: dense, one SVD of each group's block of ``Pi`` and a Gram of ``Gamma`` (about 2 s at 1,368 control
 points and 23,708 quadrature points on one core).
