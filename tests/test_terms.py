@@ -131,8 +131,6 @@ def test_an_initial_rigid_velocity_has_the_momentum_of_the_body_and_keeps_it():
     m v exactly (sum of rho dV (v + w x (X - c)) = m v), and without loads backward Euler keeps it (the internal
     forces sum to zero)."""
     scene = {"geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "degree": 2},
-             "quadrature": {"type": "raycast", "grid": [4, 4], "points_per_interval": 6},
-             "kinematics": {"formulation": "paper"},
              "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": 1000.0}],
              "initial_velocity": [0.5, -0.2, 1.0], "initial_angular_velocity": [0.0, 0.0, 3.0],
              "integrator": {"type": "newton_euler", "dt": 0.01}, "steps": 10}
