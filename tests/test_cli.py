@@ -86,7 +86,7 @@ def test_plugins_lists_builtin_and_third_party(capsys):
     infos = {i["name"]: i for i in json.loads(out)}
     assert code == 0
     assert "geometry:sphere" in infos["smem_plugins.geometry"]["stages"]
-    assert infos["example"]["stages"] == ["geometry:ellipsoid", "material:mooney_rivlin"]
+    assert infos["example"]["stages"] == ["geometry:ellipsoid", "material:mooney_rivlin", "term:spring_to_point"]
 
 
 def test_schema_prints_json_schema(capsys):
