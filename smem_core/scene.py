@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,7 @@ from .errors import SceneError, SmemError
 from .params import Param, fill_defaults
 from .registry import Registry
 from .formulations import apply_formulation
-from .scene_spec import SECTIONS, SLOTS, Slot, section_keys
+from .scene_spec import BODY_KEYS, BODY_PARAMS, SECTIONS, SLOTS, Slot, section_keys
 from .stages import Stage
 
 
@@ -94,18 +95,46 @@ class Scene:
     source: str
     base_dir: Path
     registry: Registry
+    #: for the scene of one body of a multi-body scene (:meth:`body_scenes`): its index and name
+    body_index: int | None = None
+    body_name: str | None = None
+
+    @property
+    def multibody(self) -> bool:
+        """Whether the scene has a ``bodies`` list."""
+        return self.data.get("bodies") is not None
+
+    def body_scenes(self) -> list["Scene"]:
+        """One scene per body, each the scene that body would be alone (the top-level keys and its own);
+        ``[self]`` for a scene without ``bodies``. Their stage errors name ``$.bodies[i]``."""
+        if not self.multibody:
+            return [self]
+        return [Scene(data=split_body(self.data, i), source=self.source, base_dir=self.base_dir,
+                      registry=self.registry, body_index=i, body_name=b["name"])
+                for i, b in enumerate(self.data["bodies"])]
+
+    def json_path(self, dotted: str) -> str:
+        """``$.<dotted>``, named inside the body for a body's scene and a body key (``$.bodies[1].materials``)."""
+        if self.body_index is not None and _dotted(dotted)[0] in BODY_KEYS:
+            return f"$.bodies[{self.body_index}].{dotted}"
+        return f"$.{dotted}"
 
     def selections(self) -> Iterator[tuple[str, Slot, dict]]:
-        """``(json_path, slot, stage_config)`` for every stage the scene selects."""
+        """``(json_path, slot, stage_config)`` for every stage the scene selects (every body's too)."""
         for slot in SLOTS:
             value = _get(self.data, slot.path)
             if value is None:
                 continue
             if slot.many:
                 for i, cfg in enumerate(value):
-                    yield f"$.{slot.path}[{i}]", slot, cfg
+                    yield f"{self.json_path(slot.path)}[{i}]", slot, cfg
             else:
-                yield f"$.{slot.path}", slot, value
+                yield self.json_path(slot.path), slot, value
+        if self.multibody:
+            for body in self.body_scenes():
+                for path, slot, cfg in body.selections():
+                    if path.startswith("$.bodies["):
+                        yield path, slot, cfg
 
     def stage_class(self, slot_path: str, index: int | None = None) -> type[Stage]:
         slot = _slot(slot_path)
@@ -122,8 +151,10 @@ class Scene:
         slot = _slot(slot_path)
         cfg = _get(self.data, slot.path)
         if cfg is None:
-            raise SceneError(self.source, [(f"$.{slot.path}", f"the scene has no {slot.path} ({slot.doc})")])
-        where = f"{self.source}: $.{slot.path}"
+            raise SceneError(self.source, [(self.json_path(slot.path), f"the scene has no {slot.path} ({slot.doc})"
+                                            + ("; it has bodies, each with its own" if self.multibody and
+                                               _dotted(slot.path)[0] in BODY_KEYS else ""))])
+        where = f"{self.source}: {self.json_path(slot.path)}"
         if slot.many:
             cfg = cfg[index or 0]
             where += f"[{index or 0}]"
@@ -164,6 +195,10 @@ class Scene:
     def get(self, dotted: str, default: Any = None) -> Any:
         """A value by dotted path, e.g. ``scene.get("kinematics.order")``."""
         return _get(self.data, dotted, default)
+
+
+#: a JSON path that starts with a body key (renamed inside the body by :meth:`Scene.naming_errors`)
+_BODY_PATH = re.compile(r"(?<![\w\]])\$\.(?=(?:" + "|".join(BODY_KEYS) + r")\b)")
 
 
 def _slot(path: str) -> Slot:
@@ -240,13 +275,80 @@ def non_finite(data: Any, prefix: list | None = None) -> list[tuple[str, str]]:
 
 
 def validate(data: Any, source: str, registry: Registry, base_dir: Path | None = None) -> list[tuple[str, str]]:
-    """Every problem of a raw scene dict, as ``(json_path, message)``; empty when valid."""
+    """Every problem of a raw scene dict, as ``(json_path, message)``; empty when valid.
+
+    A scene with ``bodies`` is validated body by body: each body as the scene it would be alone (the
+    top-level keys plus the body's), its problems named ``$.bodies[i]...``; problems of the shared
+    top-level keys are named once."""
     if not isinstance(data, dict):
         return [("$", f"a scene is a JSON object, not {type(data).__name__}")]
     bad_numbers = non_finite(data)
     if bad_numbers:
         # the schema messages about the same values would only repeat them less clearly
         return bad_numbers
+    if data.get("bodies") is not None:
+        return _validate_bodies(data, source, registry, base_dir)
+    return _validate_one(data, registry, base_dir)
+
+
+def body_names(bodies: list) -> list[str]:
+    """The names of a ``bodies`` list: each body's ``name``, else ``body<i>``."""
+    return [b.get("name") or f"body{i}" if isinstance(b, dict) else f"body{i}" for i, b in enumerate(bodies)]
+
+
+def split_body(data: dict, i: int) -> dict:
+    """The scene body ``i`` of a multi-body scene would be alone: the top-level keys and the body's own."""
+    top = {k: v for k, v in data.items() if k != "bodies" and k not in BODY_KEYS}
+    body = data["bodies"][i]
+    return {**top, **{k: v for k, v in body.items() if k in BODY_KEYS}}
+
+
+def _validate_bodies(data: dict, source: str, registry: Registry, base_dir: Path | None) -> list[tuple[str, str]]:
+    problems: list[tuple[str, str]] = []
+    bodies = data["bodies"]
+    for key in BODY_KEYS:
+        if key in data:
+            problems.append((f"$.{key}", f"a scene with bodies gives {key} per body (in $.bodies[i].{key}), not at the "
+                                         "top level; move it into the bodies it applies to"))
+    if not isinstance(bodies, list) or not bodies:
+        return problems + [("$.bodies", "must be a non-empty list of bodies, each an object with at least a "
+                                        f"geometry (keys: {', '.join(('name',) + BODY_KEYS)})")]
+    shared: list[tuple[str, str]] = []
+    names = body_names(bodies)
+    for i, body in enumerate(bodies):
+        at = f"$.bodies[{i}]"
+        if not isinstance(body, dict):
+            problems.append((at, f"must be an object with a geometry (keys: {', '.join(('name',) + BODY_KEYS)})"))
+            continue
+        allowed = set(BODY_KEYS) | set(BODY_PARAMS)
+        for key in sorted(set(body) - allowed):
+            where = "it is a top-level key that applies to every body" if key in section_keys("") else "unknown key"
+            problems.append((f"{at}.{key}", f"{where} ({key!r}); valid keys of a body: {', '.join(sorted(allowed))}"))
+        for key, p in BODY_PARAMS.items():
+            if key in body:
+                problems += [(path, _describe_error_for_param(msg, p))
+                             for path, msg in _schema_problems(body[key], p.json_schema(), ["bodies", i, key])]
+        if names[i] in names[:i]:
+            problems.append((f"{at}.name", f"{names[i]!r} names another body too ($.bodies[{names.index(names[i])}]); "
+                                           "give every body its own name"))
+        for path, msg in _validate_one(split_body(data, i), registry, base_dir):
+            head = path[2:].split(".")[0].split("[")[0]
+            if head in BODY_KEYS:
+                problems.append((at + path[1:], msg))
+            elif (path, msg) not in shared:
+                shared.append((path, msg))
+    if not problems and not shared and "error" not in (data.get("coupling") or {}):
+        # the error term is one for the scene: the bodies' formulations must agree on its default
+        errors = [apply_formulation(split_body(data, i))["coupling"]["error"] for i in range(len(bodies))]
+        if len(set(errors)) > 1:
+            shared.append(("$.coupling.error", "the bodies' kinematics.formulation ask for different error terms ("
+                           + ", ".join(f"{n}: {e}" for n, e in zip(names, errors))
+                           + "); set coupling.error (blend, own or kernel) for all bodies"))
+    return problems + shared
+
+
+def _validate_one(data: dict, registry: Registry, base_dir: Path | None) -> list[tuple[str, str]]:
+    """The problems of a one-body scene (no ``bodies``), or of one body's scene."""
     problems: list[tuple[str, str]] = []
     # sections: known keys only, plain parameters by their schema
     for section, params in SECTIONS.items():
@@ -320,7 +422,20 @@ def _stage_problems(cfg: Any, where: list, slot: Slot, registry: Registry, base_
 
 
 def fill(data: dict, registry: Registry, base_dir: Path) -> dict:
-    """A copy of a valid scene with defaults filled and relative paths made absolute."""
+    """A copy of a valid scene with defaults filled and relative paths made absolute (every body's too;
+    a scene without bodies gets no ``bodies`` key)."""
+    if data.get("bodies") is None:
+        out = _fill_one({k: v for k, v in data.items() if k != "bodies"}, registry, base_dir)
+        out.pop("bodies", None)
+        return out
+    subs = [_fill_one(split_body(data, i), registry, base_dir) for i in range(len(data["bodies"]))]
+    out = {k: v for k, v in subs[0].items() if k not in BODY_KEYS}
+    names = body_names(data["bodies"])
+    out["bodies"] = [{"name": names[i], **{k: v for k, v in sub.items() if k in BODY_KEYS}} for i, sub in enumerate(subs)]
+    return out
+
+
+def _fill_one(data: dict, registry: Registry, base_dir: Path) -> dict:
     out = apply_formulation(data)
     for section, params in SECTIONS.items():
         if section == "":

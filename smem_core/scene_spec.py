@@ -50,6 +50,29 @@ SLOTS: tuple[Slot, ...] = (
                              {"type": "png"}]),
 )
 
+#: what a body of a multi-body scene (``bodies``) may hold besides its ``name``: the keys that describe one
+#: model; every other key (loads, terms, coupling, integrator, output, steps, ...) stays top-level for all bodies
+BODY_KEYS: tuple[str, ...] = ("geometry", "kinematics", "quadrature", "materials", "boundary_conditions",
+                              "initial_velocity", "initial_angular_velocity")
+
+#: a body's own plain parameters (its other keys are those of :data:`BODY_KEYS`, as at the top level)
+BODY_PARAMS: dict[str, Param] = {
+    "name": Param("string", "the body's name (unique in the scene; default body<i>): summaries, info and the USD "
+                  "prim of the body use it", default=None, extra={"type": ["string", "null"]}),
+}
+
+BODIES_PARAM = Param(
+    "json",
+    "several bodies in one scene: a list of objects, each with its own geometry (required), and optionally name, "
+    "kinematics, quadrature, materials, boundary_conditions, initial_velocity and initial_angular_velocity, as the "
+    "top level takes them for one body (those keys are then refused at the top level). Each body is preprocessed "
+    "on its own (its own cache entry, no kinematic coupling between bodies); loads, terms, coupling, integrator, "
+    "output and the other top-level keys apply to every body. Region boxes, centres and positions stay in scene "
+    "coordinates; part indices and names are the body's own. null: one body, given by the top-level keys",
+    default=None, schema={"type": ["array", "null"], "minItems": 1, "items": {"type": "object"}},
+)
+
+
 #: plain parameters, by section ("" = top level)
 SECTIONS: dict[str, dict[str, Param]] = {
     "": {
@@ -70,6 +93,7 @@ SECTIONS: dict[str, dict[str, Param]] = {
             "positions in the scene (boxes, centres) are in model units",
             default="m", choices=("m", "cm", "mm", "in", "ft"),
         ),
+        "bodies": BODIES_PARAM,
     },
     "coupling": {
         "kappa": Param(

@@ -54,7 +54,7 @@ import numpy as np
 
 from . import __version__
 from .dynamics.discretisation import FORMAT_VERSION, Discretisation
-from .dynamics.system import MechanicalSystem
+from .dynamics.system import BodySetup, MechanicalSystem
 from .errors import SmemError
 from .linalg import blas_threads
 from . import cache as _cache
@@ -95,7 +95,9 @@ def _blas_threads_setting() -> int | None:
 
 
 def _geometry_files(scene: Scene) -> list[str]:
-    """Files the geometry stage reads (its ``path`` parameters)."""
+    """Files the geometry stages read (their ``path`` parameters; every body's)."""
+    if scene.multibody:
+        return [f for body in scene.body_scenes() for f in _geometry_files(body)]
     cls = scene.stage_class("geometry")
     cfg = scene.get("geometry")
     return [cfg[k] for k, p in cls.params.items() if p.kind == "path" and isinstance(cfg.get(k), str)]
@@ -148,6 +150,8 @@ class Preprocessed:
     path: Path | None
     seconds: float
     note: str = ""
+    #: a multi-body scene's: each body's own (``disc`` is their concatenation)
+    bodies: list = field(default_factory=list)
 
 
 def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None = None) -> Preprocessed:
@@ -160,6 +164,8 @@ def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None =
     from .pipeline import build
 
     sc = load_scene(scene)
+    if sc.multibody:
+        return _preprocess_bodies(sc, cache, log)
     key = preprocess_key(sc)
     t0 = time.perf_counter()
     path = _cache.entry_path(key) if cache else None
@@ -184,6 +190,51 @@ def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None =
     return Preprocessed(disc, False, key, path, time.perf_counter() - t0, "; ".join(notes))
 
 
+def _preprocess_bodies(sc: Scene, cache: bool, log) -> Preprocessed:
+    """A multi-body scene's preprocessing: each body on its own (its own cache entry), then concatenated
+    (:meth:`Discretisation.concatenate`: block-diagonal operators, about one common origin)."""
+    t0 = time.perf_counter()
+    bodies = sc.body_scenes()
+    done = []
+    for body in bodies:
+        with body.naming_errors():
+            done.append(preprocess(body, cache=cache, log=log))
+    disc = Discretisation.concatenate([p.disc for p in done], [b.body_name for b in bodies])
+    key = hashlib.sha256(" ".join(p.key for p in done).encode()).hexdigest()
+    note = "; ".join(f"{b.body_name}: {p.note}" for b, p in zip(bodies, done) if p.note)
+    path = done[0].path.parent if done[0].path is not None else None
+    return Preprocessed(disc, all(p.cached for p in done), key, path, time.perf_counter() - t0, note, bodies=done)
+
+
+def load_model(sc: Scene, origin=None):
+    """The scene's model as its geometry stages load it (placed and refined; model units). A multi-body
+    scene's: the bodies' parts in body order, about ``origin`` (3,) [model units] (default: the bodies'
+    common origin, :func:`~smem_core.dynamics.discretisation.common_origin`), as
+    :meth:`Discretisation.concatenate` puts them."""
+    if not sc.multibody:
+        return sc.stage("geometry").load()
+    from .geometry import Model
+    from .stages.geometry import points_origin
+
+    models = []
+    for body in sc.body_scenes():
+        with body.naming_errors():
+            models.append(body.stage("geometry").load())
+    if origin is None:
+        origin = points_origin(np.concatenate([m.control_points() + np.asarray(m.origin, dtype=float)
+                                               for m in models]))
+    origin = np.asarray(origin, dtype=float).reshape(3)
+    parts, warnings = [], []
+    for body, m in zip(sc.body_scenes(), models):
+        moved = m.with_control_points(m.control_points() + (np.asarray(m.origin, dtype=float) - origin))
+        parts += moved.parts
+        warnings += [f"{body.body_name}: {w}" for w in m.warnings]
+    units = {m.length_unit for m in models}
+    return Model(parts=parts, source=" + ".join(m.source or b.body_name for m, b in zip(models, sc.body_scenes())),
+                 warnings=warnings, length_unit=units.pop() if len(units) == 1 else None,
+                 origin=tuple(float(x) for x in origin))
+
+
 def _warn(log, message: str) -> None:
     """A warning: to ``log`` when there is one, else through :mod:`warnings`."""
     if log is not None:
@@ -206,21 +257,29 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
         disc = pre.disc
     disc = disc.with_unit(LENGTH_UNITS[sc.get("length_unit", "m")])
     coupling = sc.get("coupling") or {}
+    if sc.multibody and len(disc.bodies) != len(sc.data["bodies"]):
+        raise SmemError(f"{sc.source}: $.bodies: the scene has {len(sc.data['bodies'])} bodies but the "
+                        f"discretisation {max(1, len(disc.bodies))}; preprocess the scene (smem_core.simulation.preprocess)")
     with sc.naming_errors():  # a pin's, material's or load's error names the scene file
+        if sc.multibody:
+            per_body = dict(materials=(), conditions=(), bodies=[
+                BodySetup(b.stages("materials"), b.stages("boundary_conditions"), b.get("initial_velocity"),
+                          b.get("initial_angular_velocity"), where=f"$.bodies[{b.body_index}]")
+                for b in sc.body_scenes()])
+        else:
+            per_body = dict(materials=sc.stages("materials"), conditions=sc.stages("boundary_conditions"),
+                            initial_velocity=sc.get("initial_velocity"),
+                            initial_angular_velocity=sc.get("initial_angular_velocity"))
+        origin = np.asarray(disc.origin, dtype=float)
         system = MechanicalSystem.build(
-            disc, sc.stages("materials"), sc.stages("loads"), sc.stages("boundary_conditions"),
+            disc, loads=sc.stages("loads"),
             kappa=float(coupling.get("kappa", 1.0)), kappa_mass=float(coupling.get("kappa_mass", 0.1)),
             length=coupling.get("length"), error=coupling.get("error", "blend"),
             kappa_held=float(coupling.get("kappa_held", 1e4)),
-            terms=sc.stages("terms"), load_model=lambda: _scene_model(sc), base_dir=str(sc.base_dir),
-            initial_velocity=sc.get("initial_velocity"), initial_angular_velocity=sc.get("initial_angular_velocity"),
+            terms=sc.stages("terms"), load_model=lambda: load_model(sc, origin), base_dir=str(sc.base_dir),
+            **per_body,
         )
     return system, pre
-
-
-def _scene_model(sc: Scene):
-    """The scene's model as its geometry stage loads it (placed and refined; model units)."""
-    return sc.stage("geometry").load()
 
 
 def _require_available(sc: Scene) -> None:
@@ -330,9 +389,9 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     spf = int(sc.get("steps_per_frame", 1))
     integrator.setup(system, steps)
     unit = system.unit
-    model = sc.stage("geometry").load()
+    model = load_model(sc, pre.disc.origin)
     if model.n_control_points != system.n_control_points:
-        raise SmemError(f"{sc.source}: $.geometry: the model has {model.n_control_points} control points but the "
+        raise SmemError(f"{sc.source}: {'$.bodies' if sc.multibody else '$.geometry'}: the model has {model.n_control_points} control points but the "
                         f"preprocessed data {system.n_control_points}; clear the cache {cache_dir()}")
     run = RunFolder(out, sync=sync)
     scene_hash = hash_scene(sc.data, _geometry_files(sc))

@@ -58,6 +58,34 @@ _ARRAYS = ("q0", "points", "volumes", "sample_points", "sample_areas", "sample_p
 
 
 @dataclass(frozen=True)
+class BodyRange:
+    """Where one body of a multi-body discretisation (:meth:`Discretisation.concatenate`) lies in it:
+    half-open index ranges ``(start, stop)`` of its control points, parts, fit coefficients (rows of Pi),
+    quadrature points and surface samples; ``length``: the body's own length (its bounding-box diagonal) [unit]."""
+
+    name: str
+    control_points: tuple[int, int]
+    parts: tuple[int, int]
+    coefficients: tuple[int, int]
+    points: tuple[int, int]
+    samples: tuple[int, int]
+    length: float = 0.0
+
+    def slice(self, what: str) -> slice:
+        a, b = getattr(self, what)
+        return slice(int(a), int(b))
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "length": self.length, **{k: list(getattr(self, k)) for k in
+                                      ("control_points", "parts", "coefficients", "points", "samples")}}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "BodyRange":
+        return cls(name=str(d["name"]), length=float(d["length"]), **{k: (int(d[k][0]), int(d[k][1])) for k in
+                                           ("control_points", "parts", "coefficients", "points", "samples")})
+
+
+@dataclass(frozen=True)
 class Discretisation:
     """Operators and weights of one preprocessed model (see the module docs for the operators).
 
@@ -73,6 +101,7 @@ class Discretisation:
     unit:          metres per model length unit
     order:         fit order; report: JSON-ready facts; timings: seconds per preprocessing stage
     origin:        (3,) the model-local origin [unit]: scene coordinates are positions here plus ``origin``
+    bodies:        the bodies of a multi-body scene (:class:`BodyRange`, in order); () for one body
     """
 
     q0: np.ndarray
@@ -98,6 +127,7 @@ class Discretisation:
     report: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    bodies: tuple = ()
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -168,6 +198,7 @@ class Discretisation:
             volumes=self.volumes * s ** 3, sample_points=self.sample_points * s,
             sample_areas=self.sample_areas * s ** 2, length=self.length * s, unit=1.0,
             origin=np.asarray(self.origin, dtype=float) * s,
+            bodies=tuple(replace(b, length=b.length * s) for b in self.bodies),
         )
 
     def with_unit(self, unit: float) -> "Discretisation":
@@ -212,6 +243,99 @@ class Discretisation:
             origin=np.asarray(getattr(km, "origin", np.zeros(3)), dtype=float).reshape(3).copy(),
         )
 
+    # ------------------------------------------------------------------ several bodies
+    def relocated(self, origin) -> "Discretisation":
+        """The same discretisation about another origin (3,) [unit]: every position moved by
+        ``self.origin - origin``. Exact for the mechanics: every operator acts on differences (the fits
+        reproduce translations, the weights sum to one, F and the error term see no translation)."""
+        origin = np.asarray(origin, dtype=float).reshape(3)
+        d = np.asarray(self.origin, dtype=float) - origin
+        if not np.any(d):
+            return replace(self, origin=origin + 0.0)
+        return replace(self, q0=self.q0 + d, points=self.points + d, sample_points=self.sample_points + d,
+                       origin=origin + 0.0)
+
+    @classmethod
+    def concatenate(cls, discs, names=None, origin=None) -> "Discretisation":
+        """One discretisation of several bodies ``discs`` (each preprocessed on its own, same unit), with
+        block-diagonal operators (no operator couples two bodies), part, point and sample indices offset, and
+        every position about one ``origin`` (3,) [unit] (default: :func:`common_origin` of the bodies).
+        ``bodies`` records where each lies (:class:`BodyRange`; :meth:`body` takes one out again).
+
+        G's rows are ordered ``d k + i`` (derivative d, point i): it is block-diagonal per derivative block."""
+        discs = list(discs)
+        if not discs:
+            raise SmemError("concatenate: no discretisation to concatenate")
+        names = [f"body{i}" for i in range(len(discs))] if names is None else [str(n) for n in names]
+        units = {float(d.unit) for d in discs}
+        if len(units) > 1:
+            raise SmemError(f"concatenate: the bodies' discretisations have different length units {sorted(units)}")
+        origin = common_origin(discs) if origin is None else np.asarray(origin, dtype=float).reshape(3)
+        moved = [d.relocated(origin) for d in discs]
+        ks = [d.n_points for d in moved]
+        G = sp.vstack([sp.block_diag([d.G[c * k:(c + 1) * k] for d, k in zip(moved, ks)], format="csr")
+                       for c in range(3)], format="csr")
+
+        def block(name):
+            return sp.csr_matrix(sp.block_diag([getattr(d, name) for d in moved], format="csr"))
+
+        def cat(name):
+            return np.concatenate([np.asarray(getattr(d, name)) for d in moved])
+
+        bodies, at = [], np.zeros(5, dtype=np.int64)
+        part_base = []
+        for name, d in zip(names, moved):
+            size = np.array([d.n_control_points, d.n_parts, d.Pi.shape[0], d.n_points, d.sample_points.shape[0]])
+            part_base.append(int(at[1]))
+            r = [(int(a), int(a + n)) for a, n in zip(at, size)]
+            bodies.append(BodyRange(name, *r, length=float(d.length)))
+            at = at + size
+        offsets = np.concatenate([[0]] + [d.part_offsets[1:] + b.control_points[0] for d, b in zip(moved, bodies)])
+        timings: dict = {}
+        for d in moved:
+            for key, v in d.timings.items():
+                timings[key] = timings.get(key, 0.0) + float(v)
+        lo = np.min([d.q0.min(axis=0) for d in moved], axis=0)
+        hi = np.max([d.q0.max(axis=0) for d in moved], axis=0)
+        orders = {int(d.order) for d in moved}
+        return cls(
+            q0=cat("q0"), Gamma=block("Gamma"), G=G, Pi=block("Pi"), Sq=block("Sq"), So=block("So"), J=block("J"),
+            points=cat("points"), volumes=cat("volumes"), sample_points=cat("sample_points"),
+            sample_areas=cat("sample_areas"),
+            sample_parts=np.concatenate([d.sample_parts + p for d, p in zip(moved, part_base)]).astype(np.int64),
+            part_offsets=offsets.astype(np.int64), part_names=tuple(n for d in moved for n in d.part_names),
+            crossings=block("crossings"), winding=block("winding"),
+            dominant_part=np.concatenate([d.dominant_part + p for d, p in zip(moved, part_base)]).astype(np.int64),
+            # the bounding-box diagonal of all the bodies' control points (each body keeps its own: body(i).length)
+            length=max(float(np.linalg.norm(hi - lo)), max(d.length for d in moved)),
+            unit=units.pop(), order=orders.pop() if len(orders) == 1 else max(orders),
+            report={"bodies": [{"name": n, **d.report} for n, d in zip(names, moved)]}, timings=timings,
+            origin=origin + 0.0, bodies=tuple(bodies),
+        )
+
+    def body(self, i: int) -> "Discretisation":
+        """Body ``i`` of a multi-body discretisation as a discretisation of its own (about the common origin:
+        positions as in this one); this one for a discretisation of one body (``i`` 0)."""
+        if not self.bodies:
+            if i != 0:
+                raise IndexError(f"body {i}: the discretisation has one body")
+            return self
+        b = self.bodies[i]
+        c, p, z, k, s = (b.slice(w) for w in ("control_points", "parts", "coefficients", "points", "samples"))
+        K = self.n_points
+        G = sp.vstack([self.G[d * K + k.start:d * K + k.stop, z] for d in range(3)], format="csr")
+        return replace(
+            self, q0=self.q0[c], Gamma=sp.csr_matrix(self.Gamma[k, z]), G=sp.csr_matrix(G),
+            Pi=sp.csr_matrix(self.Pi[z, c]), Sq=sp.csr_matrix(self.Sq[s, c]), So=sp.csr_matrix(self.So[s, c]),
+            J=sp.csr_matrix(self.J[s, c]), points=self.points[k], volumes=self.volumes[k],
+            sample_points=self.sample_points[s], sample_areas=self.sample_areas[s],
+            sample_parts=self.sample_parts[s] - p.start, part_offsets=self.part_offsets[p.start:p.stop + 1] - c.start,
+            part_names=self.part_names[p], crossings=sp.csr_matrix(self.crossings[k, p]),
+            winding=sp.csr_matrix(self.winding[k, p]), dominant_part=self.dominant_part[k] - p.start,
+            length=float(b.length), report=dict((self.report.get("bodies") or [{}] * len(self.bodies))[i]), timings={},
+            bodies=(),
+        )
+
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> None:
         """Write to ``path`` (an ``.npz`` file; written as is, callers make it atomic)."""
@@ -229,7 +353,7 @@ class Discretisation:
         meta = {"format_version": FORMAT_VERSION, "part_names": list(self.part_names), "length": self.length,
                 "unit": self.unit, "order": self.order, "origin": [float(x) for x in self.origin],
                 "report": json_safe(self.report),
-                "timings": json_safe(self.timings)}
+                "timings": json_safe(self.timings), "bodies": [b.to_json() for b in self.bodies]}
         arrays["meta"] = np.array(json.dumps(meta))
         with open(path, "wb") as f:
             np.savez(f, **arrays)
@@ -250,7 +374,8 @@ class Discretisation:
                 kw[name] = np.array(data[name])
         return cls(part_names=tuple(meta["part_names"]), length=float(meta["length"]), unit=float(meta["unit"]),
                    order=int(meta["order"]), report=dict(meta["report"]), timings=dict(meta["timings"]),
-                   origin=np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=float).reshape(3), **kw)
+                   origin=np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=float).reshape(3),
+                   bodies=tuple(BodyRange.from_json(b) for b in meta.get("bodies", [])), **kw)
 
 
 def _crossings(caster, points: np.ndarray, n_parts: int) -> tuple[sp.csr_matrix, sp.csr_matrix]:
@@ -267,3 +392,11 @@ def _crossings(caster, points: np.ndarray, n_parts: int) -> tuple[sp.csr_matrix,
     count.sum_duplicates()
     signed.sum_duplicates()
     return count, signed
+
+
+def common_origin(discs) -> np.ndarray:
+    """(3,) [unit] the origin several bodies are simulated about: the model-local origin
+    (:func:`smem_core.stages.geometry.local_origin`) of all their control points in scene coordinates."""
+    from ..stages.geometry import points_origin
+
+    return points_origin(np.concatenate([np.asarray(d.q0) + np.asarray(d.origin, dtype=float) for d in discs]))

@@ -23,7 +23,7 @@ state (constant stiffness of linear materials, reduced mass matrices).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -43,6 +43,20 @@ KAPPA_MASS = 0.1
 
 #: a constant stiffness (:meth:`MechanicalSystem.linear_stiffness`) more than this fraction stored is kept dense
 DENSE_APPLY_FILL = 0.5
+
+
+@dataclass(frozen=True)
+class BodySetup:
+    """What one body of a multi-body system brings to :meth:`MechanicalSystem.build`: its material and
+    condition stages (selections and part indices of the body's own discretisation, regions and centres in
+    scene coordinates), its rigid initial motion [m/s, rad/s] (3,) and ``where``, the JSON path of the body
+    (``"$.bodies[1]"``) that its errors name."""
+
+    materials: Sequence = ()
+    conditions: Sequence = ()
+    initial_velocity: Sequence | None = None
+    initial_angular_velocity: Sequence | None = None
+    where: str | None = None
 
 
 @dataclass(eq=False)
@@ -94,7 +108,7 @@ class MechanicalSystem:
               error: str = "blend", kappa_held: float = 1e4,
               where: dict | None = None, terms: Sequence = (),
               load_model=None, base_dir: str | None = None, initial_velocity=None,
-              initial_angular_velocity=None) -> "MechanicalSystem":
+              initial_angular_velocity=None, bodies: Sequence[BodySetup] | None = None) -> "MechanicalSystem":
         """Assemble the system of a discretisation (in model units, ``disc.unit`` metres each).
 
         materials / loads / conditions: stage instances; ``length``: the model length ``l`` in
@@ -105,6 +119,12 @@ class MechanicalSystem:
         initial_velocity [m/s] / initial_angular_velocity [rad/s] (3,): the rigid motion of the model at t = 0
         (about its centre of mass): the free control points' velocities at t = 0 (an affine map of the control
         points is the same map of the surfaces).
+
+        bodies: for a multi-body discretisation (:meth:`Discretisation.concatenate`), one :class:`BodySetup` per
+        body, in order (then ``materials``, ``conditions`` and the initial motion are not given here): materials
+        are assigned and conditions prescribed on each body's own discretisation, the initial motion is each
+        body's about its own centre of mass, and the error term's ``l`` is each body's bounding-box diagonal
+        (unless ``length`` is given); loads and terms act on all bodies.
         """
         where = {"materials": "$.materials", "loads": "$.loads", "boundary_conditions": "$.boundary_conditions",
                  "coupling": "$.coupling", "terms": "$.terms", **(where or {})}
@@ -124,11 +144,39 @@ class MechanicalSystem:
                     "every solve would be singular; give both a positive value (defaults: kappa 1, kappa_mass 0.1)")
         if k == 0:
             raise SmemError("quadrature: the model has no quadrature point; refine the quadrature grid")
-        assignments = assign_materials(disc, list(materials), where["materials"])
+        n_bodies = max(1, len(disc.bodies))
+        if bodies is None:
+            if disc.bodies:
+                raise SmemError(f"the discretisation has {n_bodies} bodies: give one BodySetup per body (bodies=...)")
+            bodies = [BodySetup(materials, conditions, initial_velocity, initial_angular_velocity)]
+        else:
+            bodies = list(bodies)
+            if len(bodies) != n_bodies:
+                raise SmemError(f"{len(bodies)} body setups for a discretisation of {n_bodies} bodies")
+            if list(materials) or list(conditions):
+                raise SmemError("with bodies, materials and conditions are given per body (BodySetup)")
+
+        def at(b: int, key: str) -> str:
+            w = bodies[b].where
+            return where[key] if w is None else f"{w}.{key}"
+
+        # per body: its range of control points, parts and points in the whole, and its own discretisation
+        ranges = [(slice(0, N), slice(0, dm.n_parts), slice(0, k))] if not disc.bodies else \
+            [(r.slice("control_points"), r.slice("parts"), r.slice("points")) for r in disc.bodies]
+        assignments = []
+        for b in range(n_bodies):
+            sub = disc.body(b)
+            assignments += [(m, idx + ranges[b][2].start)
+                            for m, idx in assign_materials(sub, list(bodies[b].materials), at(b, "materials"))]
         rho = point_densities(assignments, k)
         l_m = float(dm.length if length is None else float(length) * unit)
         if not (np.isfinite(l_m) and l_m > 0):
             raise SmemError(f"{where['coupling']}.length: must be a positive length, got {length!r}")
+        # l of the error term per part: each body's own diagonal (one body: the model's)
+        l_part = np.full(dm.n_parts, l_m)
+        if disc.bodies and length is None:
+            for r, (_c, p, _k) in zip(dm.bodies, ranges):
+                l_part[p] = float(r.length)
         # per-part E and rho: volume-weighted over the points each part dominates
         E_pt = np.empty(k)
         for m, idx in assignments:
@@ -142,8 +190,8 @@ class MechanicalSystem:
         has = wsum > 0
         E_part = np.where(has, E_part / np.where(has, wsum, 1.0), E_mean)
         r_part = np.where(has, r_part / np.where(has, wsum, 1.0), r_mean)
-        gamma = kappa * E_part / l_m
-        mu = kappa_mass * r_part * l_m
+        gamma = kappa * E_part / l_part
+        mu = kappa_mass * r_part * l_part
         # loads
         ctx = LoadContext(disc=dm, disc_model=disc, densities=rho)
         f_ext = np.zeros((N, 3))
@@ -155,17 +203,20 @@ class MechanicalSystem:
         # constraints
         prescriptions = []
         owner = np.full(N, -1, dtype=np.int64)
-        for i, bc in enumerate(conditions):
-            label = f"{where['boundary_conditions']}[{i}]"
-            p = bc.prescribe(disc, label)
-            clash = owner[p.points] >= 0
-            if clash.any():
-                j = int(owner[p.points[clash][0]])
-                raise SmemError(f"{label}: {int(clash.sum())} control points are already held by "
-                                f"{where['boundary_conditions']}[{j}]; a control point can have one condition "
-                                "only - make the regions disjoint")
-            owner[p.points] = i
-            prescriptions.append(p)
+        for b in range(n_bodies):
+            sub, start = disc.body(b), ranges[b][0].start
+            for i, bc in enumerate(bodies[b].conditions):
+                label = f"{at(b, 'boundary_conditions')}[{i}]"
+                p = bc.prescribe(sub, label)  # positions about the common origin, as the body's are
+                p = replace(p, points=p.points + start)
+                clash = owner[p.points] >= 0
+                if clash.any():
+                    j = int(owner[p.points[clash][0]])
+                    raise SmemError(f"{label}: {int(clash.sum())} control points are already held by "
+                                    f"{prescriptions[j].label}; a control point can have one condition "
+                                    "only - make the regions disjoint")
+                owner[p.points] = len(prescriptions)
+                prescriptions.append(p)
         fixed = np.flatnonzero(owner >= 0)
         free = np.flatnonzero(owner < 0)
         if free.size == 0:
@@ -188,11 +239,22 @@ class MechanicalSystem:
                 zero = np.zeros_like(gamma)
                 A_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held)
                 A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held)
-                K = kernel_basis(dm.Pi)  # one SVD for both the stiffness and the mass term
-                E_gamma = sp.csr_matrix(kernel_complement(A_free, K=K)) + A_held
-                # the error's mass acts on the surface modes alone too (gamma / mu is one number per part)
                 M_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, mu, zero, held)
-                E_mu = sp.csr_matrix(kernel_complement(M_free, K=K))
+                if not disc.bodies:
+                    K = kernel_basis(dm.Pi)  # one SVD for both the stiffness and the mass term
+                    E_gamma = sp.csr_matrix(kernel_complement(A_free, K=K)) + A_held
+                    # the error's mass acts on the surface modes alone too (gamma / mu is one number per part)
+                    E_mu = sp.csr_matrix(kernel_complement(M_free, K=K))
+                else:
+                    # per body (its own SVD): the kernel of a block-diagonal Pi is the sum of the bodies', but an
+                    # SVD of the whole may mix its directions across bodies and fill the coupling blocks
+                    Eg, Em = [], []
+                    for r, (c, _p, _k) in zip(dm.bodies, ranges):
+                        K = kernel_basis(dm.Pi[r.slice("coefficients"), c])
+                        Eg.append(sp.csr_matrix(kernel_complement(A_free[c, c], K=K)))
+                        Em.append(sp.csr_matrix(kernel_complement(M_free[c, c], K=K)))
+                    E_gamma = sp.csr_matrix(sp.block_diag(Eg, format="csr") + A_held)
+                    E_mu = sp.csr_matrix(sp.block_diag(Em, format="csr"))
         elif error == "blend":
             D = sp.csr_matrix(dm.Sq - dm.J)
             E_gamma = sp.csr_matrix(D.T @ sp.diags(a * gamma[sp_part]) @ D)
@@ -213,14 +275,25 @@ class MechanicalSystem:
                           for m, idx in assignments],
             "external_force_N": f_ext.sum(axis=0).tolist(),
         }
-        v_lin = np.zeros(3) if initial_velocity is None else np.asarray(initial_velocity, dtype=float).reshape(3)
-        w_ang = np.zeros(3) if initial_angular_velocity is None else \
-            np.asarray(initial_angular_velocity, dtype=float).reshape(3)
-        for name, val in (("initial_velocity", v_lin), ("initial_angular_velocity", w_ang)):
-            if not np.all(np.isfinite(val)):
-                raise SmemError(f"$.{name}: must be finite, got {val.tolist()}")
-        centre = (rho * v) @ dm.points / float(rho @ v) if float(rho @ v) > 0 else dm.points.mean(axis=0)
-        v0 = v_lin + np.cross(w_ang, dm.q0 - centre)
+        if disc.bodies:
+            report["bodies"] = [
+                {"name": r.name, "control_points": c.stop - c.start, "parts": p.stop - p.start,
+                 "quadrature_points": kk.stop - kk.start, "mass_kg": float(rho[kk] @ v[kk]),
+                 "volume_m3": float(v[kk].sum()), "length_m": float(l_part[p][0]) if p.stop > p.start else l_m}
+                for r, (c, p, kk) in zip(dm.bodies, ranges)]
+        v0 = np.zeros((N, 3))
+        for b, (c, _p, kk) in enumerate(ranges):
+            setup = bodies[b]
+            v_lin = np.zeros(3) if setup.initial_velocity is None else \
+                np.asarray(setup.initial_velocity, dtype=float).reshape(3)
+            w_ang = np.zeros(3) if setup.initial_angular_velocity is None else \
+                np.asarray(setup.initial_angular_velocity, dtype=float).reshape(3)
+            for name, val in (("initial_velocity", v_lin), ("initial_angular_velocity", w_ang)):
+                if not np.all(np.isfinite(val)):
+                    raise SmemError(f"{setup.where or '$'}.{name}: must be finite, got {val.tolist()}")
+            m_b, pts = rho[kk] * v[kk], dm.points[kk]
+            centre = m_b @ pts / float(m_b.sum()) if float(m_b.sum()) > 0 else pts.mean(axis=0)
+            v0[c] = v_lin + np.cross(w_ang, dm.q0[c] - centre)
         system = cls(disc=dm, disc_model=disc, unit=unit, assignments=assignments, densities=rho, elastic=elastic,
                      coupling=coupling, mass_rho=mass_rho, E_gamma=E_gamma, E_mu=E_mu, mass_scalar=mass_scalar,
                      f_ext=f_ext, prescriptions=prescriptions, fixed=fixed, free=free, gamma=gamma, mu=mu,

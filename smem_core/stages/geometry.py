@@ -178,7 +178,12 @@ def local_origin(model: Model) -> np.ndarray:
     exactly those of a model at the origin plus a multiple of ``s`` (``|n| >= 2``) gets the
     other's coordinates bit for bit.
     """
-    cp = model.control_points()
+    return points_origin(model.control_points())
+
+
+def points_origin(cp: np.ndarray) -> np.ndarray:
+    """(3,) :func:`local_origin` of control points cp (N, 3) [model units]."""
+    cp = np.asarray(cp, dtype=float).reshape(-1, 3)
     if cp.size == 0 or not np.all(np.isfinite(cp)):
         return np.zeros(3)  # nothing to centre (the model's own checks report bad coordinates)
     lo, hi = cp.min(axis=0), cp.max(axis=0)
