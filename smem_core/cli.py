@@ -59,9 +59,14 @@ def _cmd_validate(args) -> int:
         raise SmemError("\n".join(lines) + "\nthe scene is valid but cannot be run with this version")
     from . import preflight
 
-    # the sizes a run would refuse before building anything (generator counts, refinement)
-    with scene.naming_errors():
-        preflight.check_scene(scene)
+    # the sizes a run would refuse before building anything (generator counts, refinement), body by body
+    for body in scene.body_scenes():
+        with body.naming_errors():
+            preflight.check_scene(body)
+    if scene.multibody:
+        names = ", ".join(b["name"] for b in scene.data["bodies"])
+        print(f"{scene.source}: valid ({len(scene.data['bodies'])} bodies: {names})")
+        return 0
     print(f"{scene.source}: valid")
     return 0
 
@@ -141,54 +146,9 @@ def _kinematics_summary(scene, model) -> dict:
     }
 
 
-def _cmd_info(args) -> int:
-    from .scene import file_kind
-
-    path = Path(args.path)
-    t0 = time.perf_counter()
-    if not path.exists():
-        raise SmemError(f"{path}: file not found")
-    if not path.is_file():  # a FIFO or a device would block the read forever
-        raise SmemError(f"{path}: is {file_kind(path)}, not a scene or model file")
-    is_scene = False
-    if path.suffix.lower() == ".json" and path.exists():
-        try:
-            is_scene = json.loads(path.read_text(encoding="utf-8")).get("format") != "smem-model"
-        except (json.JSONDecodeError, AttributeError, UnicodeDecodeError):
-            is_scene = False  # let the model reader report what is wrong with the file
-    if is_scene:
-        from .scene import load_scene
-
-        from . import preflight
-
-        scene = load_scene(path)
-        with scene.naming_errors():
-            preflight.check_scene(scene)  # a generator's parts, before the model is built
-            model = scene.stage("geometry").load()
-        info = _model_summary(model)
-        if model.refinement:
-            info["refinement"] = model.refinement
-        info["scene"] = {
-            "source": scene.source,
-            "stages": {p: cfg["type"] for p, _slot, cfg in scene.selections()},
-            "not_available_yet": [p for p, _cls in scene.unavailable()],
-        }
-        if not args.no_preprocess:
-            info["kinematics"] = _kinematics_summary(scene, model)
-    else:
-        from .plugin_host import get_registry
-
-        reader = get_registry().model_reader(path.suffix)
-        if reader is None:
-            raise SmemError(f"{path}: not a scene or model file; expected a scene .json or one of "
-                            f"{', '.join(get_registry().read_suffixes())}")
-        model = reader.read_file(path)
-        info = _model_summary(model)
-    info["seconds"] = round(time.perf_counter() - t0, 3)
-    if args.json:
-        print(json.dumps(info, indent=2))
-        return 0
-    print(f"{info['source']}")
+def _print_model_info(info: dict, head: str = "") -> None:
+    """The lines of ``smem info`` about one model (and its preprocessing, when it ran)."""
+    print(f"{head}{info['source']}")
     print(f"  parts                  {info['parts']}  ({', '.join(f'{n} {f}' for f, n in info['families'].items())})")
     if info["degrees"]:
         print(f"  degrees                {', '.join(f'{n} of {d}' for d, n in sorted(info['degrees'].items()))}")
@@ -209,10 +169,6 @@ def _cmd_info(args) -> int:
     if any(info["local_origin"]):
         print(f"  local origin           [{', '.join(f'{x:.15g}' for x in info['local_origin'])}]"
               f" {unit or '(model units)'} (positions are preprocessed and simulated about it)")
-    if "scene" in info:
-        for slot, name in info["scene"]["stages"].items():
-            pending = "  (not available yet)" if slot in info["scene"]["not_available_yet"] else ""
-            print(f"  {slot:<22} {name}{pending}")
     kin = info.get("kinematics")
     if kin:
         volume_unit = f" {unit}^3" if unit else ""
@@ -246,6 +202,74 @@ def _cmd_info(args) -> int:
         print(f"  preprocessing          {times} s")
     for w in info["warnings"]:
         print(f"  warning: {w}")
+
+
+def _cmd_info(args) -> int:
+    from .scene import file_kind
+
+    path = Path(args.path)
+    t0 = time.perf_counter()
+    if not path.exists():
+        raise SmemError(f"{path}: file not found")
+    if not path.is_file():  # a FIFO or a device would block the read forever
+        raise SmemError(f"{path}: is {file_kind(path)}, not a scene or model file")
+    is_scene = False
+    if path.suffix.lower() == ".json" and path.exists():
+        try:
+            is_scene = json.loads(path.read_text(encoding="utf-8")).get("format") != "smem-model"
+        except (json.JSONDecodeError, AttributeError, UnicodeDecodeError):
+            is_scene = False  # let the model reader report what is wrong with the file
+    if is_scene:
+        from .scene import load_scene
+
+        from . import preflight
+
+        scene = load_scene(path)
+        found = []
+        for body in scene.body_scenes():  # a scene without bodies is its own one body
+            with body.naming_errors():
+                preflight.check_scene(body)  # a generator's parts, before the model is built
+                model = body.stage("geometry").load()
+            one = _model_summary(model)
+            if model.refinement:
+                one["refinement"] = model.refinement
+            if not args.no_preprocess:
+                with body.naming_errors():
+                    one["kinematics"] = _kinematics_summary(body, model)
+            found.append(one)
+        if scene.multibody:
+            info = {"source": scene.source, "bodies": [{"name": b.body_name, **one} for b, one in
+                                                       zip(scene.body_scenes(), found)]}
+        else:
+            info = found[0]
+        info["scene"] = {
+            "source": scene.source,
+            "stages": {p: cfg["type"] for p, _slot, cfg in scene.selections()},
+            "not_available_yet": [p for p, _cls in scene.unavailable()],
+        }
+    else:
+        from .plugin_host import get_registry
+
+        reader = get_registry().model_reader(path.suffix)
+        if reader is None:
+            raise SmemError(f"{path}: not a scene or model file; expected a scene .json or one of "
+                            f"{', '.join(get_registry().read_suffixes())}")
+        model = reader.read_file(path)
+        info = _model_summary(model)
+    info["seconds"] = round(time.perf_counter() - t0, 3)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    if "bodies" in info:
+        print(f"{info['source']}: {len(info['bodies'])} bodies")
+        for b in info["bodies"]:
+            _print_model_info(b, head=f"body {b['name']}: ")
+    else:
+        _print_model_info(info)
+    if "scene" in info:
+        for slot, name in info["scene"]["stages"].items():
+            pending = "  (not available yet)" if slot in info["scene"]["not_available_yet"] else ""
+            print(f"  {slot:<22} {name}{pending}")
     print(f"  ({info['seconds']:.2f} s)")
     return 0
 

@@ -222,9 +222,16 @@ def check(estimates: list[SizeEstimate], *, memory: bool = True) -> None:
 
 
 def check_scene(sc: "Scene") -> list[SizeEstimate]:
-    """Refuse a scene whose generator or refinement asks for too much, before the model is built."""
+    """Refuse a scene whose generator or refinement asks for too much, before the model is built (every
+    body of a multi-body scene, its paths named ``$.bodies[i]``)."""
     if is_forced():
         return []
+    if sc.multibody:
+        out: list[SizeEstimate] = []
+        for body in sc.body_scenes():
+            with body.naming_errors():
+                out += check_scene(body)
+        return out
     est = scene_estimates(sc)
     check(est, memory=False)
     return est

@@ -9,7 +9,7 @@ import json
 
 from .params import Param, object_schema
 from .registry import Registry
-from .scene_spec import SECTION_DOCS, SECTIONS, SLOTS
+from .scene_spec import BODY_KEYS, BODY_PARAMS, SECTION_DOCS, SECTIONS, SLOTS
 
 
 def scene_schema(registry: Registry) -> dict:
@@ -40,6 +40,16 @@ def scene_schema(registry: Registry) -> dict:
         node(parent)["properties"][key] = sch
         if slot.required:
             node(parent).setdefault("required", []).append(key)
+    # a scene has a geometry, or bodies each with their own (and then none of the body keys at the top level)
+    props = root["properties"]
+    body = {"type": "object", "additionalProperties": False, "required": ["geometry"],
+            "properties": {**object_schema(BODY_PARAMS)["properties"], **{k: props[k] for k in BODY_KEYS}}}
+    props["bodies"] = dict(props["bodies"], items=body)
+    root["required"] = [k for k in root.get("required", []) if k != "geometry"]
+    if not root["required"]:
+        del root["required"]
+    root["oneOf"] = [{"required": ["geometry"], "not": {"required": ["bodies"]}},
+                     {"required": ["bodies"], "not": {"anyOf": [{"required": [k]} for k in BODY_KEYS]}}]
     return root
 
 
@@ -83,6 +93,9 @@ def scene_markdown(registry: Registry) -> str:
         title = "top level" if section == "" else f"`{section}`"
         out += [f"### {title}", "", SECTION_DOCS[section].capitalize() + ".", ""]
         out += _param_rows(params) + [""]
+    out += ["### `bodies[i]`", "", "One body of a multi-body scene: its own " + ", ".join(f"`{k}`" for k in BODY_KEYS)
+            + " (as at the top level, where they are then refused), and:", ""]
+    out += _param_rows(BODY_PARAMS) + [""]
     out += ["## Stage slots", "", "| slot | kind | list | default | meaning |", "|---|---|---|---|---|"]
     for slot in SLOTS:
         default = "required" if slot.required else (f"`{json.dumps(slot.default)}`" if slot.default else "absent")

@@ -122,6 +122,14 @@ class IpcContact(Term):
         r = self.config["self_exclusion"]
         r = self.dhat if r is None else float(r) * ctx.unit
         rest = np.asfortranarray(self._vertices(ctx.q0))
+        # of a multi-body model, only pairs within one body are the same surface: bodies that start close stay
+        # in contact (their vertices' body: that of the control points moving them; obstacles: -1)
+        body = np.full(rest.shape[0], -1, dtype=np.int64)
+        starts = [b.control_points[0] for b in getattr(ctx.disc, "bodies", ())]
+        if starts:
+            B = sp.csr_matrix(self.basis)
+            lead = B.indices[B.indptr[:-1][np.diff(B.indptr) > 0]]
+            body[np.diff(B.indptr) > 0] = np.searchsorted(starts, lead, side="right") - 1
         excluded: dict = {}
         self.mesh.can_collide = self._static
         for _ in range(8):
@@ -134,6 +142,7 @@ class IpcContact(Term):
                 ids = [int(i) for i in col[c].vertex_ids(self.mesh.edges, self.mesh.faces) if int(i) >= 0]
                 pairs.update((min(i, j), max(i, j)) for i in ids for j in ids if i != j)
             pairs -= set(excluded)
+            pairs = {(i, j) for i, j in pairs if body[i] == body[j]}
             if not pairs:
                 break
             excluded.update({p: False for p in pairs})
