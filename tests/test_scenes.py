@@ -43,7 +43,7 @@ def test_scene_validates_and_runs_a_few_steps(path, tmp_path):
     data["steps"] = 3
     data["steps_per_frame"] = 1
     # relative model paths are resolved against the scene file's folder
-    if "path" in data["geometry"]:
+    if "path" in data.get("geometry", {}):  # (a scene with bodies: generated bodies only)
         data["geometry"]["path"] = str((path.parent / data["geometry"]["path"]).resolve())
     res = simulate(data, tmp_path / path.stem, log=None)
     assert res.status == "finished" and res.frames == 4
