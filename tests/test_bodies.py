@@ -186,16 +186,11 @@ def test_each_body_has_its_own_cache_entry_and_a_run_writes_every_body(tmp_path,
     assert np.unique(meshio.read(vtus[-1]).cell_data["part"][0]).tolist() == list(range(12))
     m3 = sorted((tmp_path / "run").rglob("*.3dm"))
     assert len(rhino3dm.File3dm.Read(str(m3[-1])).Objects) == 12
-    # resume from a checkpoint gives the uninterrupted run, bit for bit on one thread (ipctk sums the surface-
-    # surface barrier's gradient in parallel, in an order that changes the last bit from run to run)
-    threads = ipctk.get_num_threads()
-    ipctk.set_num_threads(1)
-    try:
-        whole = simulate(str(path), tmp_path / "whole", log=None)
-        part = simulate(str(path), tmp_path / "split", log=None, stop_after_frame=1)
-        rest = simulate(str(path), tmp_path / "split", log=None, resume=True)
-    finally:
-        ipctk.set_num_threads(threads)
+    # resume from a checkpoint gives the uninterrupted run, bit for bit (the ipc term keeps IPC Toolkit on one
+    # thread: its parallel sums change the last bit from run to run)
+    whole = simulate(str(path), tmp_path / "whole", log=None)
+    part = simulate(str(path), tmp_path / "split", log=None, stop_after_frame=1)
+    rest = simulate(str(path), tmp_path / "split", log=None, resume=True)
     assert part.status == "stopped" and rest.status == "finished"
     np.testing.assert_array_equal(rest.state.q, whole.state.q)
 

@@ -11,7 +11,8 @@ Young's modulus) so that the surfaces then stay ``dhat / 10`` apart, and
 doubled (IPC's adaptive rule) while the distance keeps falling below 1e-9 of
 the model length. Continuous
 collision detection bounds every line-search step, so no iterate crosses a
-surface. Parts of the surface closer than ``self_exclusion`` (default dhat)
+surface. IPC Toolkit runs on one thread, so that runs repeat (and resume) bit
+for bit. Parts of the surface closer than ``self_exclusion`` (default dhat)
 at rest, the rims where patches meet, never collide with each other.
 """
 from __future__ import annotations
@@ -26,11 +27,19 @@ from smem_core.stages import Term
 from .surface import OBSTACLES_PARAM, PLANES_PARAM, RESOLUTION_PARAM, contact_surface, obstacle_meshes, planes_of
 
 
+_ONE_THREAD = []
+
+
 def _ipctk():
     try:
         import ipctk
     except ImportError as exc:  # pragma: no cover - ipctk is a core dependency
         raise SmemError(f'term "ipc" needs IPC Toolkit: pip install ipctk ({exc})') from None
+    if not _ONE_THREAD:
+        # ipctk sums the contact gradients on several threads in a varying order: two identical runs then differ
+        # by 1e-17 and a resumed run no longer equals an uninterrupted one; smem keeps it on one thread
+        ipctk.set_num_threads(1)
+        _ONE_THREAD.append(True)
     return ipctk
 
 
