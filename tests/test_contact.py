@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from smem_core.errors import SmemError
+from smem_core.stages.integrator import StepError
 from smem_core.geometry import Model
 from smem_core.simulation import build_system, simulate
 from smem_core.testing import make_stage
@@ -194,3 +195,45 @@ def test_a_missing_obstacle_file_is_refused_with_its_json_path(tmp_path):
     scene = _drop_scene({"type": "ipc", "obstacles": [{"path": str(tmp_path / "nothing.stl")}]}, "newton_euler")
     with pytest.raises(SmemError, match=r"\$\.terms\[0\]\.obstacles\[0\]\.path: .*nothing\.stl: no such file"):
         build_system(scene, cache=False)
+
+
+def test_a_moving_plane_squeezes_a_clamped_block_between_the_mechanics_bounds():
+    """A 0.1 m cube clamped at its base, pressed by a frictionless plate that moves down (quasi-static, the load
+    factor as time). The plate's force for the block's shortening delta lies between the uniaxial-stress
+    stiffness E A / L (no lateral restraint) and the uniaxial-strain one E (1 - nu) / ((1 + nu)(1 - 2 nu)) A / L
+    (full restraint): the clamp restrains the block partly (minimum potential energy: more restraint is
+    stiffer). 3 % is allowed for the discretisation. The top follows the plate, less than dhat below it."""
+    E, nu, L, gap, travel, steps = 1e6, 0.3, 0.1, 0.0005, 0.0015, 20
+    scene = {"geometry": {"type": "box", "lower": [0, 0, 0], "upper": [L, L, L], "degree": 2},
+             "materials": [{"type": "linear", "youngs_modulus": E, "poisson_ratio": nu, "density": RHO}],
+             "boundary_conditions": [{"type": "pin", "region": {"box": [[-1, -1, -1e-6], [1, 1, 1e-6]]}}],
+             "terms": [{"type": "ipc", "self_contact": False, "dhat": 0.002,
+                        "planes": [{"point": [0, 0, L + gap], "normal": [0, 0, -1], "velocity": [0, 0, -travel]}]}],
+             "integrator": {"type": "quasi_static"}, "steps": steps}
+    system, _ = build_system(scene, cache=False)
+    term = system.terms.terms[0]
+    integ = make_stage("integrator", scene["integrator"])
+    integ.setup(system, steps)
+    states, forces = [integ.initial_state(system)], []
+    for _ in range(steps):
+        states.append(integ.step(system, states[-1]))
+        forces.append(term.report(states[-1].q.reshape(-1))["normal_force_N"])  # the plate where this step put it
+    assert all(b > a for a, b in zip(forces, forces[1:]))  # pressed harder at every step
+    top = term.surface.vertices(states[-1].q.reshape(-1))[:, 2].max()
+    plate = L + gap - travel
+    assert plate - term.dhat < top < plate
+    delta = L - top
+    lower = E * L * L * delta / L
+    upper = E * (1 - nu) / ((1 + nu) * (1 - 2 * nu)) * L * L * delta / L
+    assert 0.97 * lower < forces[-1] < 1.03 * upper
+
+
+def test_a_plane_moving_farther_than_its_gap_in_one_step_stops_the_run_with_advice():
+    scene = {"geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.1, 0.1, 0.1], "degree": 2},
+             "materials": [{"type": "linear", "youngs_modulus": 1e6, "poisson_ratio": 0.3}],
+             "boundary_conditions": [{"type": "pin", "region": {"box": [[-1, -1, -1e-6], [1, 1, 1e-6]]}}],
+             "terms": [{"type": "ipc", "self_contact": False,
+                        "planes": [{"point": [0, 0, 0.1005], "normal": [0, 0, -1], "velocity": [0, 0, -0.002]}]}],
+             "integrator": {"type": "quasi_static"}, "steps": 2}
+    with pytest.raises(StepError, match=r"\$\.terms\[0\] \(ipc\).*moving plane.*use more steps"):
+        _run(scene, 2)

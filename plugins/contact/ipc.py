@@ -24,7 +24,8 @@ from smem_core.errors import SmemError
 from smem_core.params import Param
 from smem_core.stages import Term
 
-from .surface import OBSTACLES_PARAM, PLANES_PARAM, RESOLUTION_PARAM, contact_surface, obstacle_meshes, planes_of
+from .surface import (OBSTACLES_PARAM, PLANES_PARAM, RESOLUTION_PARAM, contact_surface, obstacle_meshes,
+                      obstacle_velocities, plane_velocities, planes_of)
 
 
 _ONE_THREAD = []
@@ -79,6 +80,8 @@ class IpcContact(Term):
         ipctk = _ipctk()
         self.where = where
         self.planes = planes_of(self.config["planes"], ctx, where)
+        self.planes0 = list(self.planes)
+        self.plane_velocities = plane_velocities(self.config["planes"], ctx, where)
         s = self.surface = contact_surface(ctx, self.config["resolution"], where)
         self.dhat = float(1e-3 * ctx.length if self.config["dhat"] is None else self.config["dhat"] * ctx.unit)
         # obstacle meshes join the collision mesh as vertices the control points do not move (zero rows of the
@@ -86,12 +89,18 @@ class IpcContact(Term):
         self.n_model = s.rest.shape[0]
         rest, tris, rows = [s.rest], [s.triangles.astype(np.int64)], [sp.csr_matrix(s.basis)]
         n = self.n_model
-        for X, T in obstacle_meshes(self.config["obstacles"], ctx, where, ctx.base_dir):
+        moves = []
+        for (X, T), vel in zip(obstacle_meshes(self.config["obstacles"], ctx, where, ctx.base_dir),
+                               obstacle_velocities(self.config["obstacles"], ctx, where)):
+            moves.append(np.repeat(vel[None, :], X.shape[0], axis=0))
             rest.append(X)
             tris.append(T + n)
             rows.append(sp.csr_matrix((X.shape[0], s.basis.shape[1])))
             n += X.shape[0]
         self.obstacle_vertices = np.concatenate(rest[1:]) if len(rest) > 1 else np.zeros((0, 3))
+        self.obstacles0 = self.obstacle_vertices.copy()
+        self.obstacle_motion = np.concatenate(moves) if moves else np.zeros((0, 3))
+        self.moving = bool(np.any(self.obstacle_motion) or any(np.any(v) for v in self.plane_velocities))
         self.basis = sp.csr_matrix(sp.vstack(rows))
         faces = np.asfortranarray(np.concatenate(tris), dtype=np.int32)
         edges = np.asfortranarray(ipctk.edges(faces), dtype=np.int32)
@@ -184,10 +193,14 @@ class IpcContact(Term):
         for i, (p, n) in enumerate(self.planes):
             s = (V - p) @ n
             if s.min() <= 0:
-                return f"has {int(np.sum(s <= 0))} surface points on or behind planes[{i}]"
+                hint = (" (a moving plane went farther in one step than its gap to the model, about dhat/10 in "
+                        "contact: use more steps or a smaller dt)") if np.any(self.plane_velocities[i]) else ""
+                return f"has {int(np.sum(s <= 0))} surface points on or behind planes[{i}]{hint}"
         if (self.config["self_contact"] or self.obstacle_vertices.size) and \
                 _ipctk().has_intersections(self.mesh, np.asfortranarray(self._vertices(q))):
-            return "has a surface that passes through itself or an obstacle (or parts that overlap)"
+            hint = (" (a moving obstacle may have gone farther in one step than its gap to the model: use more steps "
+                    "or a smaller dt)") if self.moving else ""
+            return "has a surface that passes through itself or an obstacle (or parts that overlap)" + hint
         return None
 
     def min_distance(self, q) -> float:
@@ -196,6 +209,16 @@ class IpcContact(Term):
         return float(np.sqrt(col.compute_minimum_distance(self.mesh, V))) if len(col) else float("inf")
 
     # ------------------------------------------------------------------ per step
+    def set_time(self, t_end):
+        """Planes and obstacle meshes with a velocity move to where they are at ``t_end``."""
+        if not self.moving:
+            return
+        t = float(t_end)
+        self.planes = [(p + w * t, n) for (p, n), w in zip(self.planes0, self.plane_velocities)]
+        self.mesh.planes = [_ipctk().Hyperplane(n, p) for p, n in self.planes]
+        self.obstacle_vertices = self.obstacles0 + self.obstacle_motion * t
+        self._kept = None
+
     def begin_step(self, q, v, t, dt):
         if self.kappa is None:
             self.kappa = self.kappa_max = self.kappa_for(self.pressure)

@@ -18,25 +18,29 @@ from smem_core.params import Param
 
 PLANES_PARAM = Param(
     "json",
-    'static obstacle planes: [{"point": [x, y, z], "normal": [nx, ny, nz]}, ...] in model length units; the '
-    "model stays on the side the normal points to",
+    'obstacle planes: [{"point": [x, y, z], "normal": [nx, ny, nz], "velocity": [vx, vy, vz]}, ...] in model '
+    "length units; the model stays on the side the normal points to; velocity (optional, model lengths per "
+    "second; a static solve: per unit of load factor) moves the plane",
     default=[],
     schema={"type": "array", "items": {
         "type": "object", "additionalProperties": False, "required": ["point", "normal"],
         "properties": {"point": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-                       "normal": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}}}},
+                       "normal": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                       "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}}}},
 )
 OBSTACLES_PARAM = Param(
     "json",
-    'static obstacle meshes: [{"path": "floor.obj", "scale": s, "transform": {...}}, ...]: triangle meshes read '
-    "with meshio (OBJ, STL, PLY, ...; paths relative to the scene file), placed like the geometry (scale, then the "
-    "transform of geometry.transform) in scene coordinates, model length units; they do not move",
+    'obstacle meshes: [{"path": "floor.obj", "scale": s, "transform": {...}, "velocity": [vx, vy, vz]}, ...]: '
+    "triangle meshes read with meshio (OBJ, STL, PLY, ...; paths relative to the scene file), placed like the "
+    "geometry (scale, then the transform of geometry.transform) in scene coordinates, model length units; velocity "
+    "(optional, model lengths per second; a static solve: per unit of load factor) moves the mesh",
     default=[],
     schema={"type": "array", "items": {
         "type": "object", "additionalProperties": False, "required": ["path"],
         "properties": {"path": {"type": "string", "minLength": 1},
                        "scale": {"type": "number", "exclusiveMinimum": 0},
-                       "transform": {"type": ["object", "null"]}}}},
+                       "transform": {"type": ["object", "null"]},
+                       "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}}}},
 )
 RESOLUTION_PARAM = Param("integer", "contact surface: tessellation subdivisions per knot span", default=4,
                          minimum=1, maximum=64)
@@ -100,9 +104,16 @@ def contact_surface(ctx, resolution: int, where: str) -> ContactSurface:
     return ContactSurface(basis=Bw, triangles=t.astype(np.int32), rest=Xw, areas=areas)
 
 
+def _velocity(entry: dict, ctx, where: str) -> np.ndarray:
+    v = np.asarray(entry.get("velocity", [0.0, 0.0, 0.0]), dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise SmemError(f"{where}.velocity: must be finite, got {entry['velocity']}")
+    return v * ctx.unit
+
+
 def planes_of(config: list, ctx, where: str) -> list[tuple[np.ndarray, np.ndarray]]:
     """``[(point [m] (3,), unit normal (3,))]`` of a ``planes`` parameter (scene coordinates, model units), the
-    points about the model-local origin like every position of the mechanics."""
+    points about the model-local origin like every position of the mechanics; see :func:`plane_velocities`."""
     out = []
     for i, p in enumerate(config):
         n = np.asarray(p["normal"], dtype=float)
@@ -114,6 +125,16 @@ def planes_of(config: list, ctx, where: str) -> list[tuple[np.ndarray, np.ndarra
             raise SmemError(f"{where}.planes[{i}].point: must be finite, got {p['point']}")
         out.append((ctx.disc_model.local(point) * ctx.unit, n / norm))
     return out
+
+
+def plane_velocities(config: list, ctx, where: str) -> list[np.ndarray]:
+    """(3,) velocity [m/s] of each plane of a ``planes`` parameter (zero unless given)."""
+    return [_velocity(p, ctx, f"{where}.planes[{i}]") for i, p in enumerate(config)]
+
+
+def obstacle_velocities(config: list, ctx, where: str) -> list[np.ndarray]:
+    """(3,) velocity [m/s] of each mesh of an ``obstacles`` parameter (zero unless given)."""
+    return [_velocity(o, ctx, f"{where}.obstacles[{i}]") for i, o in enumerate(config)]
 
 
 def obstacle_meshes(config: list, ctx, where: str, base_dir=None) -> list[tuple[np.ndarray, np.ndarray]]:

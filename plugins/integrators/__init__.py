@@ -429,7 +429,7 @@ class QuasiStatic(Integrator):
         k1 = state.step + 1
         lam = min(k1 / steps, 1.0)
         x = np.asarray(state.q, dtype=float).reshape(-1).copy()
-        system.begin_step(x, np.zeros_like(x), state.t, None)
+        system.begin_step(x, np.zeros_like(x), state.t, None, t_end=lam)
         if cd.size:
             Qc, _ = system.prescribed(lam)
             x[cd] = Qc.reshape(-1)

@@ -602,11 +602,14 @@ class MechanicalSystem:
         """True when ``K`` does not depend on q (linear materials and constant-Hessian terms only)."""
         return self.elastic.has_constant_hessian and self.terms.constant_hessian
 
-    def begin_step(self, q: np.ndarray, v: np.ndarray, t: float, dt: float | None) -> None:
-        """Tell the terms a step starts at q, v (flat) and time t (``dt`` None: a static load step)."""
+    def begin_step(self, q: np.ndarray, v: np.ndarray, t: float, dt: float | None,
+                   t_end: float | None = None) -> None:
+        """Tell the terms a step starts at q, v (flat) and time t and ends at ``t_end`` (default t + dt;
+        ``dt`` None: a static load step, whose ``t_end`` is its load factor)."""
         if self.terms:
+            end = float(t_end) if t_end is not None else float(t) + (float(dt) if dt else 0.0)
             self.terms.begin_step(np.asarray(q, dtype=float).reshape(-1), np.asarray(v, dtype=float).reshape(-1),
-                                  float(t), dt)
+                                  float(t), dt, end)
 
     def linearise(self, q: np.ndarray, order: int = 2) -> None:
         """Evaluate the materials at q up to ``order`` (0: psi, 1: P, 2: dP/dF) in one launch; what
@@ -633,8 +636,9 @@ class MechanicalSystem:
             if not (np.all(np.isfinite(r.psi)) and np.all(np.isfinite(r.P))):
                 return "the material energy or stress is not finite"
         for i, term in enumerate(self.terms.terms):
-            if not term.valid(q):
-                return f"$.terms[{i}] ({term.type}) is outside its domain (e.g. surfaces in contact or crossed)"
+            why = term.invalid(q)
+            if why is not None:
+                return f"$.terms[{i}] ({term.type}): the model {why}"
         return None
 
     def max_step(self, q: np.ndarray, dq: np.ndarray) -> float:

@@ -96,8 +96,9 @@ class TermSum:
     def bounds_steps(self) -> bool:
         return any(type(t).bounds_steps for t in self.terms)
 
-    def begin_step(self, q, v, t, dt) -> None:
+    def begin_step(self, q, v, t, dt, t_end) -> None:
         for term in self.terms:
+            term.set_time(t_end)
             term.begin_step(q, v, t, dt)
 
     def value(self, q: np.ndarray) -> float:

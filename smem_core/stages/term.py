@@ -55,7 +55,11 @@ class Term(Stage):
 
     def begin_step(self, q: np.ndarray, v: np.ndarray, t: float, dt: float | None) -> None:
         """Update what the term lags over a step: the step starts at q, v (3N,) [m, m/s], time t [s];
-        ``dt`` [s] is None for a static solve."""
+        ``dt`` [s] is None for a static solve. :meth:`set_time` has already been told where the step ends."""
+
+    def set_time(self, t_end: float) -> None:
+        """The time [s] at the end of the step being solved (a static solve: its load factor in [0, 1]):
+        what moves by a prescribed motion (an obstacle) is placed there, like the prescribed control points."""
 
     def value(self, q: np.ndarray) -> float:
         """The energy at q [J]; ``+inf`` where q is outside the term's domain."""
@@ -72,6 +76,10 @@ class Term(Stage):
     def valid(self, q: np.ndarray) -> bool:
         """Whether q is inside the term's domain (the energy is finite there)."""
         return bool(np.isfinite(self.value(q)))
+
+    def invalid(self, q: np.ndarray) -> str | None:
+        """None where q is valid, else what is wrong there (for the message of a step that fails)."""
+        return None if self.valid(q) else "is outside its domain (its energy is not finite there)"
 
     def max_step(self, q: np.ndarray, dq: np.ndarray) -> float:
         """The largest alpha in (0, 1] such that every point of ``q + s dq``, s in [0, alpha], is valid."""
