@@ -166,9 +166,8 @@ def test_rays_through_edges_shared_by_parts():
             q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [3, 3], "axis": "z", "inside_rule": rule}).build(
                 Model(parts=parts))
             assert q.total_volume == pytest.approx(1.0, rel=1e-12)
-            assert q.report["unmatched_rays"] == 0
-            if rule == "parity" or len(parts) == 21:  # 21: entering through tiles, leaving through one face
-                assert q.report["merged_rays"] == 5  # 4 rays on an edge, 1 at the corner
+            assert q.report["unmatched_rays"] == 0 and q.report["overlap_rays"] == 0
+            assert q.report["merged_rays"] == 5  # 4 rays on an edge, 1 at the corner
     # two closed boxes sharing their bottom face: both crossings there are real, the union is [0,1]^2 x [0,2]
     stacked = Model(parts=box((0, 0, 0), (1, 1, 1)).parts + box((0, 0, 0), (1, 1, 2)).parts)
     q = RaycastQuadrature.from_config({"moment_fit": False, "grid": [4, 4], "axis": "z"}).build(stacked)

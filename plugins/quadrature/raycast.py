@@ -173,14 +173,34 @@ def _levels(t_keep, sign, offsets, counts, inside_rule):
     h = len(sign)
     local = np.arange(h) - np.repeat(offsets[:-1], counts)
     if inside_rule == "winding":
-        csum = np.cumsum(-sign.astype(np.int64))
-        base = np.concatenate([[0], csum])[offsets[:-1]]
-        level = csum - np.repeat(base, counts)
+        level = _winding(sign, offsets, counts)
         final = np.zeros(len(counts), np.int64)
         has = counts > 0
         final[has] = level[offsets[1:][has] - 1]
         return level > 0, final == 0
     return (local % 2) == 0, (counts % 2) == 0
+
+
+def _winding(sign, offsets, counts):
+    """(h,) winding count after each crossing along its ray (entering, sign -1, adds one)."""
+    csum = np.cumsum(-np.asarray(sign).astype(np.int64))
+    base = np.concatenate([[0], csum])[offsets[:-1]]
+    return csum - np.repeat(base, counts)
+
+
+def _consistent(sign, offsets, counts):
+    """(r,) rays whose winding count never falls below 0 and ends at 0."""
+    n_rays = len(counts)
+    if len(sign) == 0:
+        return np.ones(n_rays, dtype=bool)
+    level = _winding(sign, offsets, counts)
+    ray = np.repeat(np.arange(n_rays), counts)
+    low = np.zeros(n_rays, np.int64)
+    np.minimum.at(low, ray, level)
+    final = np.zeros(n_rays, np.int64)
+    has = counts > 0
+    final[has] = level[offsets[1:][has] - 1]
+    return (low >= 0) & (final == 0)
 
 
 def inside_intervals(ray: np.ndarray, t: np.ndarray, sign: np.ndarray, offsets: np.ndarray,
@@ -193,11 +213,16 @@ def inside_intervals(ray: np.ndarray, t: np.ndarray, sign: np.ndarray, offsets: 
     not longer than ``min_length`` are dropped.
 
     Crossings of *different* parts within ``merge_tol`` along a ray (a ray
-    through an edge that two patches share) count once: always with
-    ``"parity"`` (whatever their signs), and with ``"winding"`` (same sign
-    only) for the rays that do not close otherwise; with winding, coincident
-    crossings of closed overlapping parts (two solids sharing a face) are
-    legitimate and kept where the ray closes.
+    through the seam where two patches of one surface meet) count once. With
+    ``"parity"`` always, whatever their signs. With ``"winding"`` only crossings
+    of the same sign merge, on the rays where the merged crossings are
+    consistent (the count never falls below 0 and ends at 0), or where the
+    unmerged ones do not close either. Two closed solids that share a face
+    keep both crossings: the ray entering both at their common bottom face
+    but leaving them at different heights would, merged, leave once too
+    often. Two solids whose faces coincide where a ray both enters and leaves
+    them are then taken as one along that ray (the union is right, the
+    overlap is not seen there).
     """
     if inside_rule not in ("winding", "parity"):
         raise ValueError(f"inside_rule must be 'winding' or 'parity', got {inside_rule!r}")
@@ -213,9 +238,13 @@ def inside_intervals(ray: np.ndarray, t: np.ndarray, sign: np.ndarray, offsets: 
         if same.any():
             use = np.zeros(n_rays, dtype=bool)
             use[ray[same]] = True
-            if inside_rule == "winding":  # only where the ray does not close as it is
+            if inside_rule == "winding":
+                keep_m = ~same
+                counts_m = np.bincount(ray[keep_m], minlength=n_rays)
+                offsets_m = np.concatenate([[0], np.cumsum(counts_m)])
+                merged_ok = _consistent(sign[keep_m], offsets_m, counts_m)
                 _, closed = _levels(t, sign, offsets, counts, inside_rule)
-                use &= ~closed
+                use &= merged_ok | ~closed
             drop = same & use[ray]
             if drop.any():
                 merged_rays = int(np.count_nonzero(np.bincount(ray[drop], minlength=n_rays)))
@@ -228,8 +257,7 @@ def inside_intervals(ray: np.ndarray, t: np.ndarray, sign: np.ndarray, offsets: 
     unmatched = int(np.count_nonzero(~closed & (counts > 0)))
     overlap = 0
     if inside_rule == "winding" and h:
-        csum = np.cumsum(-sign.astype(np.int64))
-        level = csum - np.repeat(np.concatenate([[0], csum])[offsets[:-1]], counts)
+        level = _winding(sign, offsets, counts)
         overlap = int(np.unique(ray[level > 1]).size)
     local = np.arange(h) - np.repeat(offsets[:-1], counts)
     before = np.zeros(h, dtype=bool)
