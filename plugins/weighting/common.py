@@ -66,9 +66,11 @@ RAYCAST_PARAMS: dict[str, Param] = {
     "rule": Param(
         "string",
         "h_p: 'others' = distance along the ray to the first other part; 'self_inside' = also "
-        "theta_p = 1 where (within the cutoff) the ray meets part p itself first (the final paper)",
+        "theta_p = 1 where (within the cutoff) the ray meets part p itself first (the final paper); "
+        "'distance' = no ray (h_p = inf): theta_p from d_p and the cutoff alone, continuous in X (a ray's "
+        "first other part changes abruptly inside curved models: docs/convergence.md)",
         default="others",
-        choices=("others", "self_inside"),
+        choices=("others", "self_inside", "distance"),
     ),
     "refine": Param(
         "boolean",
@@ -137,7 +139,7 @@ class RaycastWeightField(WeightField):
         # theta depends on h only where h is below the cutoff (plus the smooth minimum's band)
         h_limit = reach * (1.0 + self.smooth_width) * (1.0 + 1e-9)
         return proximity(self.rest, points, r, refine=self.refine, self_rule=self.rule == "self_inside",
-                         gradients=gradients, hit_limit=h_limit, skip_lonely=True)
+                         gradients=gradients, hit_limit=h_limit, skip_lonely=True, rays=self.rule != "distance")
 
     def theta(self, prox: Proximity, cutoff: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Distance weights (h,) and their gradients (h, 3) of the pairs at ``cutoff`` (default: each

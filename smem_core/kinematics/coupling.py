@@ -100,13 +100,35 @@ def gamma_matrix(So: sp.csr_matrix, Sq: sp.csr_matrix, J: sp.csr_matrix, areas: 
 KERNEL_TOLERANCE = 1e-10
 
 
-def kernel_basis(Pi: sp.csr_matrix) -> np.ndarray:
+def kernel_basis(Pi: sp.csr_matrix, fixed: np.ndarray | None = None) -> np.ndarray:
     """(N, k) orthonormal basis of the kernel of the scalar fitting operator ``Pi`` (n_z, N): the control-point
-    motions that no part's polynomial sees (dense SVD)."""
+    motions that no part's polynomial sees (dense SVD).
+
+    fixed: (N,) bool or indices of prescribed control points, or None. Given, the basis spans the kernel
+    motions that leave them still (zero rows there): the surface modes a solve can actually use. Without it,
+    a kernel motion that needs a pinned point (a clamped rim row) counts as free, and
+    :func:`kernel_complement` is then not zero at the best surface the solve can reach: the answer moves
+    with kappa (the refined cylinder, with weights rule "distance": 3.6 % at 8 segments over kappa = 0.01 ... 100;
+    5e-12 with ``fixed``)."""
     M = Pi.toarray() if sp.issparse(Pi) else np.asarray(Pi, dtype=float)
-    _, s, Vt = np.linalg.svd(M, full_matrices=True)
-    r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size else 0.0)))
-    return Vt[r:].T
+    if fixed is None:
+        _, s, Vt = np.linalg.svd(M, full_matrices=True)
+        r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size else 0.0)))
+        return Vt[r:].T
+    mask = np.zeros(M.shape[1], dtype=bool)
+    fx = np.asarray(fixed)
+    if fx.dtype == bool:
+        mask[:] = fx
+    else:
+        mask[fx.astype(np.int64)] = True
+    free = np.flatnonzero(~mask)
+    K = np.zeros((M.shape[1], 0))
+    if free.size:
+        _, s, Vt = np.linalg.svd(M[:, free], full_matrices=True)
+        r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size and s[0] > 0 else 1.0)))
+        K = np.zeros((M.shape[1], free.size - r))
+        K[free] = Vt[r:].T
+    return K
 
 
 def kernel_complement(A: sp.csr_matrix, Pi: sp.csr_matrix | None = None, K: np.ndarray | None = None) -> np.ndarray:

@@ -204,6 +204,7 @@ def proximity(
     gradients: bool = True,
     hit_limit: float = np.inf,
     skip_lonely: bool = False,
+    rays: bool = True,
 ) -> Proximity:
     """Closest points, distances and ray distances of every (point, part) pair within ``radius``.
 
@@ -215,7 +216,8 @@ def proximity(
     distance weights with cutoff ``alpha`` do not depend on ``h >= alpha``).
     skip_lonely: pairs of points with only one part within ``radius`` keep the
     tessellation's closest point and cast no ray (``h = inf``): their blending weight is
-    one whatever the distances, so the work would not change it.
+    one whatever the distances, so the work would not change it. rays: False casts no ray at
+    all (``h = inf`` and ``grad h = 0`` for every pair; weights from the distances alone).
 
     Flat parts (:attr:`RestGeometry.flat`) keep the tessellation's closest point, which
     is exact, and are refined only on their outline.
@@ -270,7 +272,7 @@ def proximity(
     on = d <= max(ON_SURFACE * rest.size, position_noise(Xp))
     u = np.where(on[:, None], 0.0, diff / np.where(on, 1.0, d)[:, None])
 
-    cast = np.flatnonzero(~on & ~lonely)
+    cast = np.flatnonzero(~on & ~lonely) if rays else np.zeros(0, dtype=np.int64)
     hit = np.full(n, np.inf)
     hit_tri = np.full(n, -1, dtype=np.int64)
     self_first = np.zeros(n, dtype=bool)
