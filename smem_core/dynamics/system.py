@@ -241,7 +241,9 @@ class MechanicalSystem:
                 A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held)
                 M_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, mu, zero, held)
                 if not disc.bodies:
-                    K = kernel_basis(dm.Pi)  # one SVD for both the stiffness and the mass term
+                    # one SVD for both the stiffness and the mass term, over the free control points: a kernel
+                    # motion that needs a pinned point is not one a solve can use (with it the answer moved with kappa)
+                    K = kernel_basis(dm.Pi, fixed)
                     E_gamma = sp.csr_matrix(kernel_complement(A_free, K=K)) + A_held
                     # the error's mass acts on the surface modes alone too (gamma / mu is one number per part)
                     E_mu = sp.csr_matrix(kernel_complement(M_free, K=K))
@@ -250,7 +252,8 @@ class MechanicalSystem:
                     # SVD of the whole may mix its directions across bodies and fill the coupling blocks
                     Eg, Em = [], []
                     for r, (c, _p, _k) in zip(dm.bodies, ranges):
-                        K = kernel_basis(dm.Pi[r.slice("coefficients"), c])
+                        own = fixed[(fixed >= c.start) & (fixed < c.stop)] - c.start
+                        K = kernel_basis(dm.Pi[r.slice("coefficients"), c], own)
                         Eg.append(sp.csr_matrix(kernel_complement(A_free[c, c], K=K)))
                         Em.append(sp.csr_matrix(kernel_complement(M_free[c, c], K=K)))
                     E_gamma = sp.csr_matrix(sp.block_diag(Eg, format="csr") + A_held)
