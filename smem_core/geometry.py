@@ -15,6 +15,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -224,3 +226,22 @@ class ModelMesh:
     def vertices(self, q: np.ndarray) -> np.ndarray:
         """(nv, 3) deformed vertices for control points ``q`` (N, 3)."""
         return np.asarray(self.basis @ np.asarray(q, dtype=float).reshape(-1, 3))
+
+
+#: the local origin is a multiple of ``s = 2**LOCAL_ORIGIN_BITS`` times the model size rounded up to a power of two
+LOCAL_ORIGIN_BITS = 4
+
+
+def points_origin(cp: np.ndarray) -> np.ndarray:
+    """(3,) :func:`local_origin` of control points cp (N, 3) [model units]."""
+    cp = np.asarray(cp, dtype=float).reshape(-1, 3)
+    if cp.size == 0 or not np.all(np.isfinite(cp)):
+        return np.zeros(3)  # nothing to centre (the model's own checks report bad coordinates)
+    lo, hi = cp.min(axis=0), cp.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    centre = 0.5 * lo + 0.5 * hi  # no overflow for huge coordinates
+    if not size > 0:
+        return np.zeros(3)  # a point: nothing deforms
+    step = math.ldexp(1.0, math.frexp(size)[1] + LOCAL_ORIGIN_BITS)  # 2**e > size, times 16
+    n = np.round(centre / step)  # a division by a power of two: exact
+    return np.where(np.abs(n) >= 2, n * step, 0.0) + 0.0  # + 0.0: no -0.0

@@ -397,6 +397,6 @@ def _crossings(caster, points: np.ndarray, n_parts: int) -> tuple[sp.csr_matrix,
 def common_origin(discs) -> np.ndarray:
     """(3,) [unit] the origin several bodies are simulated about: the model-local origin
     (:func:`smem_core.stages.geometry.local_origin`) of all their control points in scene coordinates."""
-    from ..stages.geometry import points_origin
+    from ..geometry import points_origin
 
     return points_origin(np.concatenate([np.asarray(d.q0) + np.asarray(d.origin, dtype=float) for d in discs]))

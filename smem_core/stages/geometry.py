@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PluginError, SmemError
+from ..geometry import LOCAL_ORIGIN_BITS, points_origin  # noqa: F401 (re-exported)
 from ..geometry import LENGTH_UNITS, Model, unit_label
 from ..params import Param
 from ..refinement import refine_model
@@ -162,9 +163,6 @@ def _placed(load):
     return wrapper
 
 
-#: the local origin is a multiple of ``s = 2**LOCAL_ORIGIN_BITS`` times the model size rounded up to a power of two
-LOCAL_ORIGIN_BITS = 4
-
 
 def local_origin(model: Model) -> np.ndarray:
     """(3,) the model-local origin [model units]: the centre of the control points' bounding box
@@ -179,21 +177,6 @@ def local_origin(model: Model) -> np.ndarray:
     other's coordinates bit for bit.
     """
     return points_origin(model.control_points())
-
-
-def points_origin(cp: np.ndarray) -> np.ndarray:
-    """(3,) :func:`local_origin` of control points cp (N, 3) [model units]."""
-    cp = np.asarray(cp, dtype=float).reshape(-1, 3)
-    if cp.size == 0 or not np.all(np.isfinite(cp)):
-        return np.zeros(3)  # nothing to centre (the model's own checks report bad coordinates)
-    lo, hi = cp.min(axis=0), cp.max(axis=0)
-    size = float(np.linalg.norm(hi - lo))
-    centre = 0.5 * lo + 0.5 * hi  # no overflow for huge coordinates
-    if not size > 0:
-        return np.zeros(3)  # a point: nothing deforms
-    step = math.ldexp(1.0, math.frexp(size)[1] + LOCAL_ORIGIN_BITS)  # 2**e > size, times 16
-    n = np.round(centre / step)  # a division by a power of two: exact
-    return np.where(np.abs(n) >= 2, n * step, 0.0) + 0.0  # + 0.0: no -0.0
 
 
 def to_local(model: Model, origin: np.ndarray) -> Model:
