@@ -34,6 +34,15 @@ SEARCH_MARGIN = 1.05
 WIDEN_MARGIN = 1.5
 WIDEN_STEPS = 8
 
+#: rule "enclosing": parts whose tessellations come this close (a fraction of the model's bounding-box
+#: diagonal) belong to one solid, and a point this close to a solid's surface is enclosed by it
+TOUCH_TOLERANCE = 1e-6
+
+#: rule "enclosing": the rays of the inside vote, in directions no axis-aligned edge or face is parallel to
+_VOTE_DIRECTIONS = tuple(v / np.linalg.norm(v) for v in (np.array([0.5773, 0.6172, 0.5345]),
+                                                         np.array([-0.7071, 0.3124, -0.6343]),
+                                                         np.array([0.2184, -0.8852, 0.4107])))
+
 RAYCAST_PARAMS: dict[str, Param] = {
     "cutoff": Param(
         "json",
@@ -68,9 +77,12 @@ RAYCAST_PARAMS: dict[str, Param] = {
         "h_p: 'others' = distance along the ray to the first other part; 'self_inside' = also "
         "theta_p = 1 where (within the cutoff) the ray meets part p itself first (the final paper); "
         "'distance' = no ray (h_p = inf): theta_p from d_p and the cutoff alone, continuous in X (a ray's "
-        "first other part changes abruptly inside curved models: docs/convergence.md)",
+        "first other part changes abruptly inside curved models: docs/convergence.md); 'enclosing' = "
+        "'distance' among the parts of the solids (connected sets of touching parts) that enclose the point, "
+        "zero from the parts of the other solids (a point in no solid, or on a model of one solid: all parts, "
+        "as 'distance')",
         default="others",
-        choices=("others", "self_inside", "distance"),
+        choices=("others", "self_inside", "distance", "enclosing"),
     ),
     "refine": Param(
         "boolean",
@@ -91,6 +103,72 @@ RAYCAST_PARAMS: dict[str, Param] = {
         maximum=0.01,
     ),
 }
+
+
+def enclosed_by(caster, labels: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k, S) bool: which of the surfaces ``labels`` (P,) (part -> surface 0..S-1) enclose each point (k, 3).
+
+    A surface encloses a point when its signed crossings along a ray from the point sum to a non-zero winding
+    number on at least two of three fixed rays (a vote, so a ray that grazes an edge, or leaves through the
+    opening of an open surface, is outvoted). Crossings of one surface with one sign closer than the caster's
+    dedupe length along a ray count once (a seam between two of its parts). Written here rather than taken
+    from a mesh library: the crossings are the caster's own (its BVH over the rest tessellation, per part).
+    """
+    S = int(labels.max()) + 1 if labels.size else 0
+    k = points.shape[0]
+    votes = np.zeros((k, S), dtype=np.int64)
+    if k == 0 or S == 0:
+        return votes.astype(bool)
+    tol = caster.dedupe_length
+    for d in _VOTE_DIRECTIONS:
+        hits = caster.all_hits(points, np.ascontiguousarray(np.broadcast_to(d, points.shape)), t_min=0.0)
+        if len(hits) == 0:
+            continue
+        solid = labels[hits.part]
+        order = np.lexsort((hits.t, hits.sign, solid, hits.ray))
+        ray, t, sg, so = hits.ray[order], hits.t[order], hits.sign[order].astype(np.int64), solid[order]
+        dup = np.zeros(len(t), dtype=bool)
+        dup[1:] = (ray[1:] == ray[:-1]) & (so[1:] == so[:-1]) & (sg[1:] == sg[:-1]) & (t[1:] - t[:-1] <= tol)
+        wind = np.zeros((k, S), dtype=np.int64)
+        np.add.at(wind, (ray[~dup], so[~dup]), sg[~dup])
+        votes += wind != 0
+    return votes >= 2
+
+
+def solid_labels(rest: RestGeometry, sample: int = 64) -> np.ndarray:
+    """(P,) int solid of each part (see :attr:`RaycastWeightField.solids`); ``sample``: tessellation vertices
+    per surface tested for being inside another surface."""
+    from scipy.sparse.csgraph import connected_components
+
+    from smem_plugins.origins.strategies import touching_parts
+
+    A = touching_parts(rest, TOUCH_TOLERANCE * rest.size)
+    S, surf = connected_components(A, directed=False)
+    surf = surf.astype(np.int64)
+    if S < 2:
+        return surf
+    mesh = rest.mesh
+    vsurf = surf[mesh.vertex_parts]
+    parent = list(range(S))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    for b in range(S):
+        idx = np.flatnonzero(vsurf == b)
+        if idx.size > sample:
+            idx = idx[np.linspace(0, idx.size - 1, sample).round().astype(np.int64)]
+        inside = enclosed_by(rest.caster, surf, mesh.vertices[idx])
+        frac = inside.mean(axis=0)
+        frac[b] = 0.0
+        for a in np.flatnonzero(frac > 0.5):
+            ra, rb = root(int(a)), root(b)
+            if ra != rb:
+                parent[rb] = ra
+    roots = np.array([root(a) for a in range(S)])
+    return np.unique(roots, return_inverse=True)[1][surf].astype(np.int64)
 
 
 class RaycastWeightField(WeightField):
@@ -138,8 +216,46 @@ class RaycastWeightField(WeightField):
         r = SEARCH_MARGIN * reach
         # theta depends on h only where h is below the cutoff (plus the smooth minimum's band)
         h_limit = reach * (1.0 + self.smooth_width) * (1.0 + 1e-9)
-        return proximity(self.rest, points, r, refine=self.refine, self_rule=self.rule == "self_inside",
-                         gradients=gradients, hit_limit=h_limit, skip_lonely=True, rays=self.rule != "distance")
+        prox = proximity(self.rest, points, r, refine=self.refine, self_rule=self.rule == "self_inside",
+                         gradients=gradients, hit_limit=h_limit, skip_lonely=True,
+                         rays=self.rule not in ("distance", "enclosing"))
+        if self.rule == "enclosing":
+            return self.enclosing_pairs(prox, points)
+        return prox
+
+    # ------------------------------------------------------- solids
+    @property
+    def solids(self) -> np.ndarray:
+        """(P,) int label of each part's solid.
+
+        The connected sets of touching parts (tessellations within ``TOUCH_TOLERANCE`` of the model's
+        bounding-box diagonal, or crossing) are the surfaces; a surface whose tessellation vertices lie mostly
+        inside another surface bounds an inclusion or a cavity of that one (the ball in the nested cube, the
+        inner wall of a hollow body) and joins its solid. Only surfaces that enclose none of each other stay
+        separate solids.
+        """
+        if getattr(self, "_solids", None) is None:
+            self._solids = solid_labels(self.rest)
+        return self._solids
+
+    def enclosed(self, points: np.ndarray) -> np.ndarray:
+        """(k, S) bool: which solids enclose each point (k, 3) (:func:`enclosed_by`)."""
+        return enclosed_by(self.rest.caster, self.solids, points)
+
+    def enclosing_pairs(self, prox: Proximity, points: np.ndarray) -> Proximity:
+        """The pairs of ``prox`` whose part belongs to a solid enclosing the point (every pair of a point that
+        no solid encloses). A point within ``TOUCH_TOLERANCE`` of a solid's surface counts as enclosed by it
+        (a point on the surface has no reliable winding number)."""
+        labels = self.solids
+        if labels.size == 0 or labels.max() == 0 or len(prox) == 0:
+            return prox  # one solid: exactly the distance rule
+        X = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+        inside = self.enclosed(X)
+        on = prox.distance <= TOUCH_TOLERANCE * self.rest.size
+        inside[prox.point[on], labels[prox.part[on]]] = True
+        free = ~inside.any(axis=1)
+        keep = inside[prox.point, labels[prox.part]] | free[prox.point]
+        return prox if np.all(keep) else prox.subset(keep)
 
     def theta(self, prox: Proximity, cutoff: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Distance weights (h,) and their gradients (h, 3) of the pairs at ``cutoff`` (default: each
@@ -301,6 +417,7 @@ class RaycastWeighting(WeightingScheme):
         A dead part p starts at ``WIDEN_MARGIN * min_k d_p(X_k)`` (its distance to the nearest point
         on the tessellation), doubled while it stays dead, up to four model sizes. X: (k, 3).
         """
+        base = dict(field.part_cutoffs)  # the per-solid cutoffs of rule "enclosing" (empty otherwise)
         part_cutoffs: dict[int, float] = {}
         limit = 4.0 * rest.size
         info = {k: v for k, v in field.info.items() if k not in ("scheme", "threshold")}
@@ -316,13 +433,35 @@ class RaycastWeighting(WeightingScheme):
                         grow = True
                 else:
                     d = rest.caster.closest(X, p)[0]
-                    part_cutoffs[p] = max(WIDEN_MARGIN * float(np.min(d)), field.cutoff * (1.0 + 1e-9))
+                    part_cutoffs[p] = max(WIDEN_MARGIN * float(np.min(d)),
+                                          base.get(p, field.cutoff) * (1.0 + 1e-9))
                     grow = True
             if not grow:
                 break
-            field = self.make_field(rest, field.cutoff, info, part_cutoffs)
+            solids = getattr(field, "_solids", None)
+            field = self.make_field(rest, field.cutoff, info, {**base, **part_cutoffs})
+            field._solids = solids
             weights = field.evaluate(X, gradients=gradients)
         return field, weights
+
+    def per_solid(self, rest: RestGeometry, X: np.ndarray, *,
+                  gradients: bool) -> tuple[RaycastWeightField, BlendingWeights]:
+        """Rule "enclosing" without a scene cutoff: each solid's parts get ``cutoff_scale`` times the median
+        bounding-box diagonal of that solid's parts, so every solid is weighted as it would be alone (a cutoff
+        from the whole model's parts can exceed a small solid's widths, where the weights of opposite faces
+        nearly sum to a constant and the mass matrix becomes nearly singular: tests/test_weights_enclosing.py)."""
+        scale = float(self.config["cutoff_scale"])
+        probe = self.make_field(rest, scale * float(np.median(rest.lengths)))
+        labels = probe.solids
+        lengths = np.asarray(rest.lengths, dtype=float)
+        alpha = {int(s): scale * float(np.median(lengths[labels == s])) for s in np.unique(labels)}
+        part_cutoffs = {p: alpha[int(labels[p])] for p in range(rest.n_parts)}
+        field = self.make_field(rest, min(alpha.values()), {"cutoff_source": "cutoff_scale per solid",
+                                                            "solids": int(labels.max()) + 1,
+                                                            "solid_cutoffs": [alpha[s] for s in sorted(alpha)]},
+                                part_cutoffs)
+        field._solids = labels
+        return field, field.evaluate(X, gradients=gradients)
 
     def prepare(self, rest: RestGeometry, points: np.ndarray, *,
                 gradients: bool = True) -> tuple[RaycastWeightField, BlendingWeights]:
@@ -338,6 +477,8 @@ class RaycastWeighting(WeightingScheme):
             field = self.make_field(rest, alpha, {"cutoff_source": "target_nonzeros",
                                                   "target_nonzeros": float(c["target_nonzeros"])})
             weights = field.evaluate(X, gradients=gradients)
+        elif c["rule"] == "enclosing":
+            field, weights = self.per_solid(rest, X, gradients=gradients)
         else:
             field = self.make_field(rest, auto, {"cutoff_source": "cutoff_scale"})
             weights = field.evaluate(X, gradients=gradients)
