@@ -237,3 +237,19 @@ def test_a_plane_moving_farther_than_its_gap_in_one_step_stops_the_run_with_advi
              "integrator": {"type": "quasi_static"}, "steps": 2}
     with pytest.raises(StepError, match=r"\$\.terms\[0\] \(ipc\).*moving plane.*use more steps"):
         _run(scene, 2)
+
+
+def test_a_model_that_starts_within_dhat_of_an_obstacle_mesh_still_cannot_cross_it(tmp_path):
+    """The rest-contact exclusion (the rims where patches meet) must never take a model-obstacle pair for one
+    surface: a box 0.1 mm above an OBJ floor, with dhat 1 mm, is in contact from the start and stays above it."""
+    _floor_obj(tmp_path / "floor.obj", z=0.0199)
+    scene = _drop_scene({"type": "ipc", "dhat": 0.001, "obstacles": [{"path": str(tmp_path / "floor.obj")}]},
+                        "newton_euler", steps=20)
+    system, states = _run(scene, 20)
+    term = system.terms.terms[0]
+    assert term.report(system.q0.reshape(-1))["contacts"] > 0
+    lowest = min(term.surface.vertices(s.q.reshape(-1))[:, 2].min() for s in states)
+    assert lowest > 0.0199
+    d = np.zeros((system.n_control_points, 3))
+    d[:, 2] = -0.01  # straight through the floor
+    assert term.max_step(system.q0.reshape(-1), d.reshape(-1)) < 0.01

@@ -143,6 +143,7 @@ class IpcContact(Term):
         # of a multi-body model, only pairs within one body are the same surface: bodies that start close stay
         # in contact (their vertices' body: that of the control points moving them; obstacles: -1)
         body = np.full(rest.shape[0], -1, dtype=np.int64)
+        body[:self.n_model] = 0
         starts = [b.control_points[0] for b in getattr(ctx.disc, "bodies", ())]
         if starts:
             B = sp.csr_matrix(self.basis)
@@ -160,7 +161,7 @@ class IpcContact(Term):
                 ids = [int(i) for i in col[c].vertex_ids(self.mesh.edges, self.mesh.faces) if int(i) >= 0]
                 pairs.update((min(i, j), max(i, j)) for i in ids for j in ids if i != j)
             pairs -= set(excluded)
-            pairs = {(i, j) for i, j in pairs if body[i] == body[j]}
+            pairs = {(i, j) for i, j in pairs if body[i] == body[j] >= 0}  # never a model-obstacle pair
             if not pairs:
                 break
             excluded.update({p: False for p in pairs})
