@@ -414,7 +414,10 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
 
     def write_frame(k: int, st: State) -> None:
         qm, vm = (st.q.reshape(-1, 3) / unit + origin).reshape(np.shape(st.q)), st.v / unit
+        forces = [(X / unit + origin, f) for X, f in system.terms.surface_forces(np.asarray(st.q).reshape(-1))] \
+            if system.terms else []
         for w in writers:
+            w.point_forces = forces
             w.write_frame(k, st.t, qm)
         extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
         run.frame_done(k, st.t, {"q": qm, "v": vm, "origin": origin, **st.arrays(), **extra,

@@ -253,3 +253,24 @@ def test_a_model_that_starts_within_dhat_of_an_obstacle_mesh_still_cannot_cross_
     d = np.zeros((system.n_control_points, 3))
     d[:, 2] = -0.01  # straight through the floor
     assert term.max_step(system.q0.reshape(-1), d.reshape(-1)) < 0.01
+
+
+def test_vtu_frames_carry_the_contact_forces_as_point_data(tmp_path):
+    """At rest on the floor the VTU frame's contact_force sums to the weight (its vertical components), acts
+    only on the bottom face, and the frame without contact has none."""
+    import meshio
+
+    scene = _drop_scene({"type": "ipc", "planes": FLOOR}, "newton_euler", steps=60)
+    scene["steps_per_frame"] = 30
+    scene["output"] = [{"type": "vtu"}]
+    path = tmp_path / "drop.json"
+    path.write_text(json.dumps(scene))
+    run = simulate(str(path), tmp_path / "out", cache=False, log=None)
+    frames = sorted((tmp_path / "out").rglob("frame_*.vtu"))
+    first, last = meshio.read(frames[0]), meshio.read(frames[-1])
+    assert not np.any(first.point_data["contact_force"])  # 2 cm above the floor: no contact yet
+    F = last.point_data["contact_force"]
+    assert F[:, 2].sum() == pytest.approx(run.summary["terms"][-1]["0:ipc"]["normal_force_N"], rel=1e-9)
+    assert F[:, 2].sum() == pytest.approx(RHO * 0.2 * 0.1 * 0.1 * G, rel=1e-3)
+    rest_z = last.points[:, 2] - last.point_data["displacement"][:, 2]
+    assert np.all(F[rest_z > 0.03] == 0.0)  # nothing on the sides' upper parts or the top

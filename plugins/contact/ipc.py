@@ -333,6 +333,17 @@ class IpcContact(Term):
             self._ccd = ipctk.AdditiveCCD()
         return float(ipctk.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, None, self._ccd))
 
+    def surface_forces(self, q):
+        """The barrier's and friction's forces on the contact surface's vertices [N], at their rest positions."""
+        V, col = self._collisions(q)
+        f = np.zeros((self.n_model, 3))
+        if len(col):
+            f -= self._kappa() * np.asarray(self.barrier.gradient(col, self.mesh, V)).reshape(-1, 3)[:self.n_model]
+        if self._friction_active():
+            f -= np.asarray(self.friction.gradient(self._lagged[2], self.mesh,
+                                                   self._velocities(q))).reshape(-1, 3)[:self.n_model]
+        return self.surface.rest, f
+
     def report(self, q):
         """``contacts`` (pairs closer than dhat), ``self_contacts`` (of them, surface-surface), ``min_distance_m``,
         ``normal_force_N`` (the net force the planes and obstacles exert on the model: self-contact forces cancel

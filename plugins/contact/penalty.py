@@ -77,6 +77,10 @@ class PenaltyPlanes(Term):
         D = sp.bsr_matrix((blocks, np.arange(nv), np.arange(nv + 1)), shape=(3 * nv, 3 * nv))
         return sp.csr_matrix(self.Bk.T @ (D @ self.Bk))
 
+    def surface_forces(self, q):
+        """The penalty forces on the contact surface's vertices [N], at their rest positions."""
+        return self.surface.rest, self.vertex_forces(q)
+
     def report(self, q):
         d, _ = self._depths(q)
         f = self.vertex_forces(q)

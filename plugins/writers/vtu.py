@@ -65,7 +65,8 @@ class VtuWriter(Writer):
     """Tessellated surfaces as a VTU series with a .pvd index (ParaView).
 
     Each ``frame_000042.vtu`` holds the deformed triangles of every part, point data
-    ``displacement`` (nv, 3) from the model as given [model units] and cell data
+    ``displacement`` (nv, 3) from the model as given [model units] (and ``contact_force`` (nv, 3) [N] where the
+    scene has contact terms: each contact-surface vertex's force on the vertex nearest it) and cell data
     ``part`` (part index per triangle), and field data ``metres_per_unit``
     (the model's length unit in metres, e.g. 0.001 for mm) where the model has a length unit. ``series.pvd`` lists every frame written so
     far with its time [s]; it is rewritten after each frame file (so it may list the
@@ -93,10 +94,13 @@ class VtuWriter(Writer):
 
     def write(self, frame: int, time: float, q: np.ndarray) -> None:
         x = self.mesh.vertices(q)
+        point_data = {"displacement": x - self.mesh.rest}
+        if self.point_forces:
+            point_data["contact_force"] = self._transfer(self.point_forces)
         mesh = meshio.Mesh(
             points=x,
             cells=[("triangle", self.mesh.triangles)],
-            point_data={"displacement": x - self.mesh.rest},
+            point_data=point_data,
             cell_data={"part": [self.mesh.part]},
         )
         target = self.frame_path(frame, ".vtu")
@@ -109,6 +113,19 @@ class VtuWriter(Writer):
         self.run.write_file(target, write, frame=frame)
         self.entries = [e for e in self.entries if e[1] != target.name] + [(time, target.name)]
         self._write_index()
+
+    def _transfer(self, forces) -> np.ndarray:
+        """(nv, 3) [N]: each force of the terms' surface points added to the vertex nearest its point at rest
+        (the contact surface is a coarser tessellation of the same surfaces): sums, so totals are kept."""
+        from scipy.spatial import cKDTree
+
+        if getattr(self, "_tree", None) is None:
+            self._tree = cKDTree(self.mesh.rest)
+        out = np.zeros((self.mesh.n_vertices, 3))
+        for X, f in forces:
+            idx = self._tree.query(np.asarray(X, dtype=float))[1]
+            np.add.at(out, idx, np.asarray(f, dtype=float))
+        return out
 
     def _write_index(self) -> None:
         text = pvd_text(self.entries)

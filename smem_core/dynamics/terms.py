@@ -149,6 +149,15 @@ class TermSum:
             if mine:
                 t.restore_lagged_state(mine)
 
+    def surface_forces(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Every term's :meth:`~smem_core.stages.term.Term.surface_forces` at q that is not None."""
+        out = []
+        for t in self.terms:
+            r = t.surface_forces(q)
+            if r is not None:
+                out.append(r)
+        return out
+
     def reports(self, q: np.ndarray) -> dict:
         out = {}
         for i, t in enumerate(self.terms):

@@ -85,6 +85,11 @@ class Term(Stage):
         """The largest alpha in (0, 1] such that every point of ``q + s dq``, s in [0, alpha], is valid."""
         return 1.0
 
+    def surface_forces(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Forces the term applies at points of the model's surface at q, for output: ``(points (m, 3) [m] at
+        rest, about the model-local origin, forces (m, 3) [N])``; None for a term without such forces."""
+        return None
+
     def lagged_state(self) -> dict[str, np.ndarray]:
         """What :meth:`begin_step` keeps between steps, as arrays (written with every checkpoint, so that a
         resumed run continues exactly as an uninterrupted one)."""

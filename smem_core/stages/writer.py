@@ -34,6 +34,10 @@ class Writer(Stage):
     """Writes frames of a run to the output folder."""
 
     kind = "writer"
+    #: forces [N] the run's energy terms (contact) apply at points of the surface in the frame being written:
+    #: ``[(points (m, 3) at rest, scene coordinates, model units; forces (m, 3))]``, set by the run before each
+    #: frame; writers that store point data (VTU) transfer them to their own vertices
+    point_forces: list = []
 
     def open(self, run: "RunFolder", model: "Model", tessellation_resolution: int = 8,
              scene: "Scene | None" = None) -> None:
