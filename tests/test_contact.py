@@ -274,3 +274,31 @@ def test_vtu_frames_carry_the_contact_forces_as_point_data(tmp_path):
     assert F[:, 2].sum() == pytest.approx(RHO * 0.2 * 0.1 * 0.1 * G, rel=1e-3)
     rest_z = last.points[:, 2] - last.point_data["displacement"][:, 2]
     assert np.all(F[rest_z > 0.03] == 0.0)  # nothing on the sides' upper parts or the top
+
+
+@pytest.mark.parametrize("term_mu, plane_mu", [(0.9, 0.1), (0.0, 0.1)])
+def test_a_plane_s_own_friction_coefficient_governs_its_contacts(term_mu, plane_mu):
+    """Per-pair friction: the floor's own mu = 0.1 rules its contacts whatever the term's default (0.9 would hold
+    the box; 0 would let it accelerate at g sin t): the box slides at g (sin t - 0.1 cos t)."""
+    scene = _incline(term_mu)
+    scene["terms"][0]["planes"] = [{**FLOOR[0], "friction": plane_mu}]
+    system, states = _run(scene, 60)
+    m = system.report["mass_kg"]
+    vx = [system.momentum(s.v.reshape(-1))[0] / m for s in states]
+    th = np.radians(15.0)
+    assert (vx[59] - vx[39]) / 0.2 == pytest.approx(G * (np.sin(th) - plane_mu * np.cos(th)), rel=1e-6)
+
+
+def test_an_obstacle_mesh_s_own_friction_coefficient_governs_its_contacts(tmp_path):
+    """The same with the floor as an OBJ mesh of mu = 0.1 and the term's default 0.9 (to 1e-5: vertices over the
+    floor's diagonal edge touch an edge, not a face, whose lagged tangent basis is not exactly the plane's;
+    measured 4e-6)."""
+    _floor_obj(tmp_path / "floor.obj", z=0.0)
+    scene = _incline(0.9)
+    scene["terms"][0] = {"type": "ipc", "self_contact": False, "friction": 0.9,
+                         "obstacles": [{"path": str(tmp_path / "floor.obj"), "friction": 0.1}]}
+    system, states = _run(scene, 60)
+    m = system.report["mass_kg"]
+    vx = [system.momentum(s.v.reshape(-1))[0] / m for s in states]
+    th = np.radians(15.0)
+    assert (vx[59] - vx[39]) / 0.2 == pytest.approx(G * (np.sin(th) - 0.1 * np.cos(th)), rel=1e-5)

@@ -89,10 +89,11 @@ class IpcContact(Term):
         self.n_model = s.rest.shape[0]
         rest, tris, rows = [s.rest], [s.triangles.astype(np.int64)], [sp.csr_matrix(s.basis)]
         n = self.n_model
-        moves = []
+        moves, self.obstacle_starts = [], []
         for (X, T), vel in zip(obstacle_meshes(self.config["obstacles"], ctx, where, ctx.base_dir),
                                obstacle_velocities(self.config["obstacles"], ctx, where)):
             moves.append(np.repeat(vel[None, :], X.shape[0], axis=0))
+            self.obstacle_starts.append(n)
             rest.append(X)
             tris.append(T + n)
             rows.append(sp.csr_matrix((X.shape[0], s.basis.shape[1])))
@@ -115,10 +116,15 @@ class IpcContact(Term):
             patches = np.concatenate([np.zeros(self.n_model), 1 + np.arange(self.obstacle_vertices.shape[0])])
             mesh.can_collide = ipctk.make_vertex_patches_filter(patches.astype(np.int32)) & self._static
         self.barrier = ipctk.BarrierPotential(self.dhat, 1.0)
+        # Coulomb coefficients: the term's for model-model pairs, each plane's and obstacle's own where given
         self.mu = float(self.config["friction"])
+        self.plane_mu = [float(p.get("friction", self.mu)) for p in self.config["planes"]]
+        self.obstacle_mu = [float(o.get("friction", self.mu)) for o in self.config["obstacles"]]
+        self.per_pair = any(m != self.mu for m in self.plane_mu + self.obstacle_mu)
         ev = self.config["friction_velocity"]
         self.eps_v = float(1e-3 * ctx.length if ev is None else ev * ctx.unit)
-        self.friction = ipctk.FrictionPotential(self.eps_v) if self.mu > 0 else None
+        self.friction = ipctk.FrictionPotential(self.eps_v) if max([self.mu, *self.plane_mu, *self.obstacle_mu]) > 0 \
+            else None
         self._lagged = None  # (V at the step's start, dt, tangential collisions)
         p = self.config["pressure"]
         self.pressure = float(0.1 * ctx.youngs_modulus if p is None else p)
@@ -240,7 +246,25 @@ class IpcContact(Term):
         tcol = ipctk.TangentialCollisions()
         if len(col):
             tcol.build(self.mesh, V, col, ipctk.BarrierPotential(self.dhat, float(self.kappa)), self.mu)
+            if self.per_pair:
+                self._pair_coefficients(tcol)
         self._lagged = (np.array(V), float(dt), tcol)
+
+    def _pair_coefficients(self, tcol) -> None:
+        """Each contact's own Coulomb coefficient: its plane's, its obstacle mesh's, or the term's."""
+        starts = np.asarray(self.obstacle_starts, dtype=np.int64)
+        for c in range(len(tcol)):
+            pair = tcol[c]
+            if hasattr(pair, "plane"):
+                n, off = np.asarray(pair.plane.normal()).reshape(3), float(pair.plane.offset())
+                # the plane whose normal and offset match (offset = -n . p in ipctk's Hyperplane)
+                k = int(np.argmin([np.linalg.norm(n - m) + abs(off + m @ p) for p, m in self.planes]))
+                mu = self.plane_mu[k]
+            else:
+                ids = [int(i) for i in pair.vertex_ids(self.mesh.edges, self.mesh.faces) if int(i) >= self.n_model]
+                mu = self.obstacle_mu[int(np.searchsorted(starts, ids[0], side="right") - 1)] if ids else self.mu
+            pair.mu_s = pair.mu_k = mu
+        tcol.reset_lagged_anisotropic_friction_coefficients()  # the potential reads the lagged copies of mu
 
     def _velocities(self, q):
         V0, dt, _ = self._lagged

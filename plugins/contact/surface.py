@@ -20,27 +20,31 @@ PLANES_PARAM = Param(
     "json",
     'obstacle planes: [{"point": [x, y, z], "normal": [nx, ny, nz], "velocity": [vx, vy, vz]}, ...] in model '
     "length units; the model stays on the side the normal points to; velocity (optional, model lengths per "
-    "second; a static solve: per unit of load factor) moves the plane",
+    "second; a static solve: per unit of load factor) moves the plane; friction (optional): the Coulomb "
+    "coefficient of this plane's contacts (default: the term's friction)",
     default=[],
     schema={"type": "array", "items": {
         "type": "object", "additionalProperties": False, "required": ["point", "normal"],
         "properties": {"point": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
                        "normal": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-                       "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}}}},
+                       "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                       "friction": {"type": "number", "minimum": 0}}}},
 )
 OBSTACLES_PARAM = Param(
     "json",
     'obstacle meshes: [{"path": "floor.obj", "scale": s, "transform": {...}, "velocity": [vx, vy, vz]}, ...]: '
     "triangle meshes read with meshio (OBJ, STL, PLY, ...; paths relative to the scene file), placed like the "
     "geometry (scale, then the transform of geometry.transform) in scene coordinates, model length units; velocity "
-    "(optional, model lengths per second; a static solve: per unit of load factor) moves the mesh",
+    "(optional, model lengths per second; a static solve: per unit of load factor) moves the mesh; friction "
+    "(optional): the Coulomb coefficient of its contacts (default: the term's friction)",
     default=[],
     schema={"type": "array", "items": {
         "type": "object", "additionalProperties": False, "required": ["path"],
         "properties": {"path": {"type": "string", "minLength": 1},
                        "scale": {"type": "number", "exclusiveMinimum": 0},
                        "transform": {"type": ["object", "null"]},
-                       "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}}}},
+                       "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                       "friction": {"type": "number", "minimum": 0}}}},
 )
 RESOLUTION_PARAM = Param("integer", "contact surface: tessellation subdivisions per knot span", default=4,
                          minimum=1, maximum=64)
