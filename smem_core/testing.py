@@ -326,6 +326,18 @@ def check_energy(energy, q: np.ndarray, *, directions: int = 4, seed: int = 0, h
     rep.raise_if_failed()
 
 
+def _stage_class_checks(cls, base: type, rep: _Report) -> None:
+    """What every stage class needs: a subclass of ``base`` (raises at once if not), a valid ``type`` name, a
+    docstring and a doc string for every parameter."""
+    if not rep.check(isinstance(cls, type) and issubclass(cls, base),
+                     f"{cls!r} is not a subclass of smem_core.stages.{base.__name__}"):
+        rep.raise_if_failed()
+    rep.check(isinstance(cls.type, str) and cls.type.isidentifier(), f"type = {cls.type!r} is not a valid stage name")
+    rep.check(bool(cls.doc()), "the class has no docstring (its first line documents the scene type)")
+    undocumented = [name for name, p in cls.params.items() if not p.doc]
+    rep.check(not undocumented, f"parameters without a doc string: {undocumented}")
+
+
 # ---------------------------------------------------------------------- energy terms
 class _TermAsEnergy:
     """A bound term seen as an :class:`~smem_core.energies.Energy` (for :func:`check_energy`)."""
@@ -362,13 +374,7 @@ def check_term(cls, config: dict | None = None, *, states: Callable | None = Non
     from .stages.term import Term
 
     rep = _Report(f"check_term({getattr(cls, '__name__', cls)!r})")
-    if not rep.check(isinstance(cls, type) and issubclass(cls, Term),
-                     f"{cls!r} is not a subclass of smem_core.stages.Term"):
-        rep.raise_if_failed()
-    rep.check(isinstance(cls.type, str) and cls.type.isidentifier(), f"type = {cls.type!r} is not a valid stage name")
-    rep.check(bool(cls.doc()), "the class has no docstring (its first line documents the scene type)")
-    undocumented = [name for name, p in cls.params.items() if not p.doc]
-    rep.check(not undocumented, f"parameters without a doc string: {undocumented}")
+    _stage_class_checks(cls, Term, rep)
     rep.raise_if_failed()
     term = cls.from_config(dict(config or {}))
     system = small_system(model=model, terms=[term])
@@ -509,13 +515,7 @@ def _check_integrator(cls, *, steps: int, seed: int, **params) -> None:
 
     name = getattr(cls, "__name__", repr(cls))
     rep = _Report(f"check_integrator({name}, type={getattr(cls, 'type', '?')!r})")
-    if not rep.check(isinstance(cls, type) and issubclass(cls, Integrator),
-                     f"{cls!r} is not a subclass of smem_core.stages.Integrator"):
-        rep.raise_if_failed()
-    rep.check(isinstance(cls.type, str) and cls.type.isidentifier(), f"type = {cls.type!r} is not a valid stage name")
-    rep.check(bool(cls.doc()), "the class has no docstring")
-    undocumented = [n for n, p in cls.params.items() if not p.doc]
-    rep.check(not undocumented, f"parameters without a doc string: {undocumented}")
+    _stage_class_checks(cls, Integrator, rep)
     try:
         jsonschema.validate({"type": cls.type, **params}, cls.schema())
     except jsonschema.ValidationError as exc:

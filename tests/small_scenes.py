@@ -2,6 +2,8 @@
 
 ``small_box(**over)``: a 0.2 x 0.1 x 0.1 m box of 6 biquadratic patches pinned at x = 0, sagging under gravity
 (-y), neo-Hookean, linearly implicit Euler, 6 steps, 4 frames; keys in ``over`` replace the scene's.
+``two_boxes()``: a 0.2 x 0.2 x 0.1 m box and a 0.1 x 0.1 x 0.05 m box 1 cm above it, one model of 12
+biquadratic patches (two separate solids); ``lower_box()`` / ``upper_box()`` the two alone.
 ``isolated_cache``: a fixture that gives each test its own preprocessing cache folder (import it into a
 test module to use it there, autouse). ``frames(out)``: every complete frame's control points of a run.
 """
@@ -28,6 +30,25 @@ def small_box(**over) -> dict:
     }
     data.update(over)
     return data
+
+
+def lower_box():
+    from smem_plugins.geometry.generators import box
+
+    return box((0.0, 0.0, 0.0), (0.2, 0.2, 0.1), degree=2)
+
+
+def upper_box():
+    from smem_plugins.geometry.generators import box
+
+    return box((0.05, 0.05, 0.11), (0.15, 0.15, 0.16), degree=2)
+
+
+def two_boxes():
+    """The two boxes as one model (parts 0-5 the lower box, 6-11 the upper)."""
+    from smem_core.geometry import Model
+
+    return Model(parts=list(lower_box().parts) + list(upper_box().parts), source="two boxes")
 
 
 @pytest.fixture(autouse=True)

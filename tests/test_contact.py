@@ -11,11 +11,10 @@ import pytest
 
 from smem_core.errors import SmemError
 from smem_core.stages.integrator import StepError
-from smem_core.geometry import Model
 from smem_core.simulation import build_system, simulate
 from smem_core.testing import make_stage
-from smem_plugins.geometry.generators import box
 from smem_plugins.geometry.model_io import write_model
+from small_scenes import two_boxes
 
 G = 9.8
 RHO = 1000.0
@@ -70,10 +69,8 @@ def test_penalty_contact_penetrates_and_carries_the_weight():
 
 
 def _two_boxes(tmp_path):
-    lower = box((0, 0, 0), (0.2, 0.2, 0.1), degree=2)
-    upper = box((0.05, 0.05, 0.11), (0.15, 0.15, 0.16), degree=2)
     path = tmp_path / "two_boxes.json"
-    write_model(Model(parts=lower.parts + upper.parts, source="two boxes"), path)
+    write_model(two_boxes(), path)
     return {"geometry": {"type": "smem_json", "path": str(path)}, "kinematics": {"formulation": "paper"},
             "quadrature": {"type": "raycast", "grid": [12, 12], "points_per_interval": 6},
             "materials": [{"type": "neohookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "density": RHO}],

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 import smem
-from smem_core.geometry import Model
 from smem_core.kinematics.fitting import monomials
 from smem_core.kinematics.shared_fit import build_shared_fit
 from smem_core.kinematics.visibility import polynomial_coefficients
@@ -25,6 +24,7 @@ from smem_core.scene import load_scene
 from smem_core.simulation import build_system
 from smem_plugins.geometry import generators
 from smem_plugins.geometry.model_io import write_model
+from small_scenes import two_boxes, upper_box
 
 G = 9.8
 DT = 0.01
@@ -46,11 +46,9 @@ def _scene(path, **over) -> dict:
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("multi_solid")
-    lower = generators.box((0.0, 0.0, 0.0), (0.2, 0.2, 0.1), degree=2)
-    upper = generators.box((0.05, 0.05, 0.11), (0.15, 0.15, 0.16), degree=2)
     out = {}
-    for name, model in (("two", Model(parts=list(lower.parts) + list(upper.parts), source="two boxes")),
-                        ("upper", upper), ("cube", generators.box((0, 0, 0), (0.1, 0.1, 0.1), degree=2))):
+    for name, model in (("two", two_boxes()), ("upper", upper_box()),
+                        ("cube", generators.box((0, 0, 0), (0.1, 0.1, 0.1), degree=2))):
         out[name] = folder / f"{name}.json"
         write_model(model, out[name])
     return out

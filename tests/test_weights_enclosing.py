@@ -17,6 +17,7 @@ from smem_core.scene import load_scene
 from smem_core.simulation import build_system
 from smem_plugins.geometry import generators
 from smem_plugins.geometry.model_io import write_model
+from small_scenes import lower_box, two_boxes
 from smem_plugins.weighting.common import enclosed_by, solid_labels
 
 G = 9.8
@@ -41,13 +42,11 @@ def _scene(path, rule="enclosing", **over) -> dict:
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("enclosing")
-    lower = generators.box((0.0, 0.0, 0.0), (0.2, 0.2, 0.1), degree=2)
-    upper = generators.box((0.05, 0.05, 0.11), (0.15, 0.15, 0.16), degree=2)
     ball = generators.sphere(0.03, center=(0.1, 0.1, 0.05))
     out = {}
-    for name, model in (("two", Model(parts=list(lower.parts) + list(upper.parts), source="two boxes")),
+    for name, model in (("two", two_boxes()),
                         ("cube", generators.box((0, 0, 0), (0.1, 0.1, 0.1), degree=2)),
-                        ("nested", Model(parts=list(lower.parts) + list(ball.parts), source="ball in a box"))):
+                        ("nested", Model(parts=list(lower_box().parts) + list(ball.parts), source="ball in a box"))):
         out[name] = folder / f"{name}.json"
         write_model(model, out[name])
     return out

@@ -17,6 +17,8 @@ at rest, the rims where patches meet, never collide with each other.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -28,19 +30,16 @@ from .surface import (OBSTACLES_PARAM, PLANES_PARAM, RESOLUTION_PARAM, contact_s
                       obstacle_velocities, plane_velocities, planes_of)
 
 
-_ONE_THREAD = []
-
-
+@functools.cache
 def _ipctk():
+    """IPC Toolkit, kept on one thread (imported once)."""
     try:
         import ipctk
     except ImportError as exc:  # pragma: no cover - ipctk is a core dependency
         raise SmemError(f'term "ipc" needs IPC Toolkit: pip install ipctk ({exc})') from None
-    if not _ONE_THREAD:
-        # ipctk sums the contact gradients on several threads in a varying order: two identical runs then differ
-        # by 1e-17 and a resumed run no longer equals an uninterrupted one; smem keeps it on one thread
-        ipctk.set_num_threads(1)
-        _ONE_THREAD.append(True)
+    # ipctk sums the contact gradients on several threads in a varying order: two identical runs then differ
+    # by 1e-17 and a resumed run no longer equals an uninterrupted one; smem keeps it on one thread
+    ipctk.set_num_threads(1)
     return ipctk
 
 
@@ -78,7 +77,6 @@ class IpcContact(Term):
     def bind(self, ctx, where):
         super().bind(ctx, where)
         ipctk = _ipctk()
-        self.where = where
         self.planes = planes_of(self.config["planes"], ctx, where)
         self.planes0 = list(self.planes)
         self.plane_velocities = plane_velocities(self.config["planes"], ctx, where)
