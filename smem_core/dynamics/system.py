@@ -567,7 +567,7 @@ class MechanicalSystem:
         H = None
         if self.terms and b:
             fd = self.free_dofs
-            H = self.terms.hessian(np.asarray(q, dtype=float).reshape(-1), project)[fd][:, fd]
+            H = self.terms_hessian(q, project)[fd][:, fd]
         if dense:
             A = b * K
             _add_kron(A, Ms, a)
@@ -589,8 +589,8 @@ class MechanicalSystem:
         return out
 
     def terms_hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
-        """(3N, 3N) Hessian of the scene's terms at q, kept for the last (q, project) (a CG solve applies it
-        many times at one q)."""
+        """(3N, 3N) Hessian of the scene's terms at q, kept for the last (q, project) within a step (a CG solve
+        applies it many times at one q; :meth:`begin_step` forgets it)."""
         q = np.asarray(q, dtype=float).reshape(-1)
         kept = self._cache.get("terms_hessian")
         if kept is not None and kept[1] == project and np.array_equal(kept[0], q):
@@ -610,6 +610,7 @@ class MechanicalSystem:
         """Tell the terms a step starts at q, v (flat) and time t and ends at ``t_end`` (default t + dt;
         ``dt`` None: a static load step, whose ``t_end`` is its load factor)."""
         if self.terms:
+            self._cache.pop("terms_hessian", None)  # the terms may change with the step (obstacles, friction)
             end = float(t_end) if t_end is not None else float(t) + (float(dt) if dt else 0.0)
             self.terms.begin_step(np.asarray(q, dtype=float).reshape(-1), np.asarray(v, dtype=float).reshape(-1),
                                   float(t), dt, end)
