@@ -6,6 +6,7 @@
 biquadratic patches (two separate solids); ``lower_box()`` / ``upper_box()`` the two alone.
 ``isolated_cache``: a fixture that gives each test its own preprocessing cache folder (import it into a
 test module to use it there, autouse). ``frames(out)``: every complete frame's control points of a run.
+``refit(km, fit, part_origin)``: a kinematic model with its fits replaced (for the tests of the fits).
 """
 from __future__ import annotations
 
@@ -77,3 +78,28 @@ def frames(out: Path) -> list[np.ndarray]:
     run = RunFolder(out)
     run._manifest = json.loads((out / "run.json").read_text())
     return [run.load_state(f)["q"] for f in range(run.last_complete_frame() + 1)]
+
+
+def refit(km, fit: str = "shared", part_origin=None, **kw):
+    """The kinematic model with its fits replaced: ``"shared"`` (one joint polynomial per origin,
+    :mod:`smem_core.kinematics.shared_fit`) or ``"part"`` (the paper's, unchanged). ``part_origin``
+    (P,) assigns the parts to other origins (default: the model's own)."""
+    if fit == "part" and part_origin is None:
+        return km
+    from dataclasses import replace
+
+    from smem_core.kinematics.deformation import operators
+    from smem_core.kinematics.fitting import build_fit
+    from smem_core.kinematics.shared_fit import build_shared_fit
+
+    po = km.fit.part_origin if part_origin is None else np.asarray(part_origin)
+    if fit == "part":
+        f, rep = build_fit(km.model.parts, km.samples, po, km.order, offsets=km.model.offsets(),
+                           lengths=km.rest.lengths), {}
+    else:
+        f, rep = build_shared_fit(km.model.parts, km.samples, po, km.order,
+                                  offsets=km.model.offsets(), lengths=km.rest.lengths, **kw)
+    Gam, G = operators(f, km.weights, km.quadrature.points, weight_gradients=km.weight_gradients)
+    report = dict(km.report)
+    report["fit"] = {**f.report(), **rep}
+    return replace(km, fit=f, Gamma=Gam, G=G, report=report)

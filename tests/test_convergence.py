@@ -1,71 +1,97 @@
 """The cantilever converges under refinement with the convergent formulation (docs/convergence.md).
 
 Small sizes only (2, 4, 8 slabs: 10, 18, 34 parts); the full study is
-benchmarks/convergence/study.py. Reference: the converged 3-D tip deflection 14.722 mm.
+benchmarks/convergence/study.py. Every solve goes through a scene, as a user runs it. Reference: the
+converged 3-D tip deflection 14.722 mm.
 """
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from smem_core.kinematics.coupling import held_parts
+from smem_core.pipeline import build
+from smem_core.scene import load_scene
+from smem_plugins.quadrature.raycast_aligned import AlignedRaycastQuadrature
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks" / "convergence"))
-
-from common import REF_TIP, StaticCantilever, kinematics, refit  # noqa: E402
-
-from smem_core.kinematics.coupling import held_parts  # noqa: E402
-from smem_plugins.origins.cells import BoxCellOrigins  # noqa: E402
-from smem_plugins.quadrature.raycast_aligned import AlignedRaycastQuadrature  # noqa: E402
-
+REF_TIP = 14.722e-3  # m, the converged 3-D tip deflection (docs/design.md section 13)
 WEIGHTS = {"type": "raycast_smooth", "cutoff_scale": 1.0, "threshold": 0.0}
-SOLVE = dict(error="own", clamp="field", clamp_kappa=1e4, kappa=1.0)
 
 
-def _quadrature(level: str) -> AlignedRaycastQuadrature:
-    tp, m = (4, 8) if level == "A" else (6, 12)
-    return AlignedRaycastQuadrature(grid=[2, 2], transverse_points=tp, points_per_interval=m)
+def _cantilever(slabs: int, level: str = "A", kappa: float = 1.0, paper: bool = False, fit: str = "shared"):
+    """The scene of the reference cantilever (docs/design.md section 13) on a slab beam of ``slabs`` slabs:
+    L = 1 m, 0.1 x 0.1 m section, the x = 0 end pinned, linear material E = 1e8 Pa, nu = 0.3,
+    rho = 1000 kg/m^3, gravity 9.8 m/s^2 along -y, one static step. The convergent formulation
+    (``fit`` on box-cell origins, the own error term) with the aligned quadrature of ``level``
+    A (4 transverse points, 8 per interval) or B (6, 12); ``paper``: the paper's formulation on the
+    plain ray-cast rule (8 x 8 rays, 32 points per interval)."""
+    if paper:
+        kinematics = {"order": 2, "formulation": "paper"}
+        quadrature = {"type": "raycast", "grid": [8, 8], "points_per_interval": 32}
+        coupling = {"kappa": kappa}
+    else:
+        tp, m = (4, 8) if level == "A" else (6, 12)
+        kinematics = {"order": 2, "fit": fit, "origins": {"type": "box_cells"}, "weights": WEIGHTS}
+        quadrature = {"type": "raycast_aligned", "grid": [2, 2], "transverse_points": tp, "points_per_interval": m}
+        coupling = {"error": "own", "kappa": kappa}
+    return load_scene({
+        "geometry": {"type": "slab_beam", "slabs": slabs, "degree": 2},
+        "kinematics": kinematics,
+        "quadrature": quadrature,
+        "materials": [{"type": "linear", "youngs_modulus": 1e8, "poisson_ratio": 0.3, "density": 1000.0}],
+        "loads": [{"type": "gravity", "acceleration": [0.0, -9.8, 0.0]}],
+        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-6, -1, -1], [1e-6, 1, 1]]}}],
+        "coupling": coupling,
+        "integrator": {"type": "quasi_static"},
+        "steps": 1,
+        "output": [],
+    })
 
 
-def _convergent(slabs: int, level: str = "A"):
-    km = kinematics(slabs, weighting=WEIGHTS, quadrature=_quadrature(level), origins=BoxCellOrigins())
-    return refit(km, "shared")
+def _tip(scene, kin=None) -> float:
+    """Static tip deflection [m] of a scene: the bench measure ``tip_deflection`` (-u_y of the
+    deformation map at the free end's centre (L, 0, 0), after the scene's quasi-static solve).
+    ``kin``: the scene's kinematic model when already built (the coupling is no input of it)."""
+    from smem_core.bench.mechanics import Mechanics
+
+    return Mechanics(scene, build(scene) if kin is None else kin).values("tip_deflection")["tip_deflection"]
 
 
 @pytest.fixture(scope="module")
 def errors():
-    out = {}
-    for n in (2, 4, 8):
-        out[n] = StaticCantilever(_convergent(n)).solve(**SOLVE).tip_field_center / REF_TIP - 1.0
-    return out
+    return {n: _tip(_cantilever(n)) / REF_TIP - 1.0 for n in (2, 4, 8)}
 
 
 def test_tip_error_decreases_monotonically_from_the_stiff_side(errors):
     e = [errors[n] for n in (2, 4, 8)]
     assert all(x < 0 for x in e), f"errors {e}: the Ritz solution should be stiffer than the reference"
-    # each doubling of the slabs cuts the error by more than half (measured: 2.7 and 2.6)
+    # each doubling of the slabs cuts the error by more than half (measured: -26.9, -10.1, -3.9 %,
+    # ratios 2.65 and 2.62)
     assert abs(e[1]) < 0.45 * abs(e[0]) and abs(e[2]) < 0.45 * abs(e[1]), e
     assert abs(e[2]) <= 0.05, f"34 parts: {100 * e[2]:.2f} % (target: within 5 %)"
 
 
 def test_result_is_stable_under_quadrature_refinement():
-    a = StaticCantilever(_convergent(4, "A")).solve(**SOLVE).tip_field_center
-    b = StaticCantilever(_convergent(4, "B")).solve(**SOLVE).tip_field_center
+    # measured: 13.228 and 13.257 mm (0.20 % of the reference apart)
+    a = _tip(_cantilever(4, "A"))
+    b = _tip(_cantilever(4, "B"))
     assert abs(a - b) <= 0.005 * REF_TIP, (a, b)
 
 
 def test_error_coefficient_needs_no_tuning():
-    sc = StaticCantilever(_convergent(4))
-    tips = [sc.solve(**{**SOLVE, "kappa": k}).tip_field_center for k in (0.01, 1.0, 100.0)]
+    # measured: the three tips within 2e-8 m (1e-6 of the reference)
+    kin = build(_cantilever(4))
+    tips = [_tip(_cantilever(4, kappa=k), kin) for k in (0.01, 1.0, 100.0)]
     assert max(tips) - min(tips) <= 0.002 * REF_TIP, tips
 
 
 def test_paper_error_term_decides_the_answer():
     # the diagnosis: with the paper's error term and clamp the answer follows kappa
-    km = kinematics(4, quadrature={"type": "raycast", "grid": [8, 8], "points_per_interval": 32})
-    sc = StaticCantilever(km)
-    soft = sc.solve(kappa=0.01).tip_field_center / REF_TIP - 1.0
-    stiff = sc.solve(kappa=100.0).tip_field_center / REF_TIP - 1.0
+    # (measured: +226 % at kappa = 0.01, -77 % at kappa = 100)
+    kin = build(_cantilever(4, paper=True))
+    soft = _tip(_cantilever(4, kappa=0.01, paper=True), kin) / REF_TIP - 1.0
+    stiff = _tip(_cantilever(4, kappa=100.0, paper=True), kin) / REF_TIP - 1.0
     assert soft > 1.0 and stiff < -0.5, (soft, stiff)
 
 
@@ -76,22 +102,23 @@ def _quadratic_motion(km):
     return control_points_for(km, quadratic_displacement), quadratic_displacement
 
 
-@pytest.mark.parametrize("local", [False, True])
-def test_shared_fits_reproduce_quadratic_displacements(local):
+@pytest.mark.parametrize("fit", ["shared", "shared_local"])
+def test_shared_fits_reproduce_quadratic_displacements(fit):
     # exact: the shared polynomial of a slab is determined by its four faces, and the local
     # corrections fit a residual that is zero for a quadratic motion
-    km = refit(_convergent(2), "shared", local=local)
+    km = build(_cantilever(2, fit=fit))
     q, u = _quadratic_motion(km)
     X = km.quadrature_points
     np.testing.assert_allclose(km.deform(q), X + u(X), atol=1e-12)
     # the paper's per-part fits do not (a planar part does not see how the motion varies across it)
-    km0 = kinematics(2, weighting=WEIGHTS, quadrature=_quadrature("A"), origins=BoxCellOrigins())
+    km0 = build(_cantilever(2, fit="per_part"))
+    np.testing.assert_allclose(km0.quadrature_points, X, atol=1e-14)
     q0, _ = _quadratic_motion(km0)
     assert np.abs(km0.deform(q0) - (X + u(X))).max() > 1e-5
 
 
 def test_box_cells_give_one_origin_per_slab_and_aligned_quadrature_integrates_the_beam():
-    km = _convergent(4)
+    km = build(_cantilever(4))
     assert km.fit.part_origin.tolist() == [0] * 4 + [1] * 4 + [2] * 4 + [3] * 4 + [0, 3]
     assert km.quadrature.total_volume == pytest.approx(0.01, rel=1e-12)
     assert km.quadrature.centroid() == pytest.approx([0.5, 0.0, 0.0], abs=1e-12)
@@ -136,7 +163,7 @@ def _scene_tip_error(slabs: int, fit: str = "shared") -> float:
     q0 = system.disc.q0
     q = np.asarray(state.q).reshape(-1, 3)
     tip = np.abs(q0[:, 0] - 1.0) < 1e-9  # the control points of the free end cap
-    return float(-(q - q0)[tip, 1].mean() / 14.722e-3 - 1.0)
+    return float(-(q - q0)[tip, 1].mean() / REF_TIP - 1.0)
 
 
 def test_the_convergent_formulation_is_selectable_from_a_scene():

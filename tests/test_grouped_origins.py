@@ -8,26 +8,23 @@ determine a quadratic; a planar part alone cannot determine an affine fit; the l
 unique where it is determined; the slabs of a slab beam are its cells whichever way it is turned.
 The full study is benchmarks/convergence/generality.py.
 """
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from smem_core.errors import SmemError
+from smem_core.geometry import Model
+from smem_core.kinematics.shared_fit import build_shared_fit
+from smem_core.pipeline import build, build_from_parts
+from smem_core.scene import load_scene
+from smem_core.testing import control_points_for, make_stage, quadratic_displacement
+from smem_plugins.geometry import generators
+from smem_plugins.geometry.nurbs import NurbsSurface
+from smem_plugins.origins.grouped import fit_ranks
+from small_scenes import refit
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks" / "convergence"))
-
-from common import refit  # noqa: E402
-
-from smem_core.errors import SmemError  # noqa: E402
-from smem_core.geometry import Model  # noqa: E402
-from smem_core.kinematics.shared_fit import build_shared_fit  # noqa: E402
-from smem_core.pipeline import build, build_from_parts  # noqa: E402
-from smem_core.scene import load_scene  # noqa: E402
-from smem_core.testing import control_points_for, make_stage, quadratic_displacement  # noqa: E402
-from smem_plugins.geometry import generators  # noqa: E402
-from smem_plugins.geometry.nurbs import NurbsSurface  # noqa: E402
-from smem_plugins.origins.grouped import fit_ranks  # noqa: E402
 
 RNG = np.random.default_rng(11)
 SMOOTH = {"type": "raycast_smooth", "cutoff_scale": 1.0, "threshold": 0.0}
