@@ -1,7 +1,7 @@
 """The cantilever converges under refinement with the convergent formulation (docs/convergence.md).
 
-Small sizes only (2, 4, 8 slabs: 10, 18, 34 parts); the full study is
-benchmarks/convergence/study.py. Every solve goes through a scene, as a user runs it. Reference: the
+Small sizes only (2, 4, 8 slabs: 10, 18, 34 parts); the full study is the suites
+benchmarks/suites/cantilever_ablations.json and cantilever_paper_ablations.json. Every solve goes through a scene, as a user runs it. Reference: the
 converged 3-D tip deflection 14.722 mm.
 """
 from pathlib import Path

@@ -15,7 +15,10 @@ Two studies, every number measured here:
 2. **Cantilever.** The slab beam of docs/convergence.md (reference tip 14.722 mm) at 4, 8 and 16 slabs,
    straight and turned by 30 degrees about z (the same physics: square section, gravity -z, clamped
    at its x' = 0 end; box-based rules are not invariant under the turn), solved statically
-   (small strain, linear material) with the convergent error term, for each origin rule / fit.
+   (small strain, linear material) with the own-polynomial error term, for each origin rule / fit,
+   through the public path: the kinematic model's ``MechanicalSystem`` (``MechanicalSystem.build``,
+   ``error="own"``) with the ``pin`` condition selecting the x' = 0 control points, solved by one
+   load step of the ``quasi_static`` integrator.
 
 The quadrature of (b)-(d) is ``raycast_aligned`` with the scene's ray density (grid halved, 2 x 2 rays per
 cell) and ``points_per_interval`` 4; on the teapot a grid of 6 x 6 cells and 1 point per piece: its 32 patch
@@ -39,7 +42,6 @@ import argparse
 import json
 import math
 import platform
-import sys
 import time
 from pathlib import Path
 
@@ -48,7 +50,6 @@ import scipy.sparse as sp
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "benchmarks" / "results" / "convergence" / "generality"
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from smem_core.dynamics.time_loop import run_steps  # noqa: E402
 from smem_core.errors import SmemError  # noqa: E402
@@ -61,6 +62,7 @@ from smem_core.pipeline import KinematicModel, _stage  # noqa: E402
 from smem_core.stages.origins import OriginStrategy  # noqa: E402
 from smem_core.stages.quadrature import QuadratureRule  # noqa: E402
 from smem_core.stages.weighting import WeightingScheme  # noqa: E402
+from smem_plugins.conditions import Pin  # noqa: E402
 
 SCENES = ("cantilever", "twist", "teapot_hang", "mug", "cross", "nested", "teapot")
 SMOOTH = {"type": "raycast_smooth", "cutoff_scale": 1.0, "threshold": 0.0}
@@ -503,58 +505,71 @@ def turned_beam(slabs: int, angle_deg: float) -> tuple[Model, np.ndarray]:
     return Model(parts=parts, source=f"slab beam turned {angle_deg} deg"), R
 
 
+class BeamFrameClamp(Pin):
+    """The built-in ``pin`` condition (its rest-position motion and :class:`Prescription`) holding the control
+    points whose beam-frame coordinate ``x' = (R^T X)_x`` is at most ``tol`` [m]: the clamped end plane of a
+    turned beam, which a box region (axis-aligned) cannot select alone."""
+
+    type = "beam_frame_clamp"
+    params: dict = {}
+
+    def __init__(self, R: np.ndarray, tol: float = 1e-9):
+        super().__init__()
+        self.R, self.tol = np.asarray(R, dtype=float), float(tol)
+
+    def select(self, disc, where: str) -> np.ndarray:
+        X = (np.asarray(disc.q0, dtype=float) + np.asarray(disc.origin, dtype=float)) * disc.unit  # scene coordinates [m]
+        idx = np.flatnonzero(X @ self.R[:, 0] <= self.tol)
+        if idx.size == 0:
+            raise SmemError(f"{where}: no control point has x' <= {self.tol} m in the beam frame")
+        return idx
+
+
+def _cantilever_stages(axis: int, g: float, E: float, nu: float, rho: float):
+    """``(materials, loads, integrator)`` stages of a minimal loaded scene: linear material, gravity ``-g``
+    along ``axis``, one quasi-static load step (its own pin is not used)."""
+    from smem_core.scene import load_scene
+
+    acc = [0.0, 0.0, 0.0]
+    acc[axis] = -float(g)
+    sc = load_scene({
+        "geometry": {"type": "slab_beam", "slabs": 1, "degree": 2},
+        "materials": [{"type": "linear", "youngs_modulus": float(E), "poisson_ratio": float(nu), "density": float(rho)}],
+        "loads": [{"type": "gravity", "acceleration": acc}],
+        "boundary_conditions": [{"type": "pin", "region": {"box": [[-1e-6, -1, -1], [1e-6, 1, 1]]}}],
+        "integrator": {"type": "quasi_static"},
+        "steps": 1,
+    })
+    return sc.stages("materials"), sc.stages("loads"), sc.stage("integrator")
+
+
 def static_tip(km, R: np.ndarray, *, E=1e8, nu=0.3, rho=1000.0, g=9.8, kappa=1.0, kappa_held=1e4,
                axis: int = 2) -> dict:
     """Small-strain static solve of the cantilever (beam frame X' = R^T X: clamped where x' = 0, gravity
-    along -``axis``, default z) with the convergent error term
-    (:func:`smem_core.kinematics.coupling.gamma_matrix`): the system
-    of ``common.StaticCantilever.solve(error="own", clamp="field")``. Returns the tip deflection -u_z as
-    the mean over the free end cap's control points and as the deformation map at the end's centre."""
-    import scipy.linalg
-
-    from common import control_point_stiffness
-    from smem_core.kinematics.coupling import gamma_matrix, held_parts, own_operator, part_diagonals
+    along -``axis``, default z; R turns about z, so the beam frame's z is the model's) through the public path:
+    the :class:`~smem_core.dynamics.system.MechanicalSystem` of ``km`` with the linear material and the
+    own-polynomial error term (``error="own"``: Dirichlet penalty ``kappa_held`` on the parts whose control
+    points are all held), solved by one ``quasi_static`` load step. Returns the tip deflection -u_z as the mean
+    over the free end cap's control points and as the deformation map at the end's centre."""
+    from smem_core.dynamics.system import MechanicalSystem
 
     t0 = time.perf_counter()
-    Pi = sp.csr_matrix(km.Pi)
-    N = km.n_control_points
+    materials, loads, integ = _cantilever_stages(axis, g, E, nu, rho)
+    system = MechanicalSystem.build(discretisation(km), materials, loads, [BeamFrameClamp(R)], kappa=kappa,
+                                    error="own", kappa_held=kappa_held)
+    integ.setup(system, 1)
+    state = integ.step(system, integ.initial_state(system))
+    U = np.asarray(state.q, dtype=float).reshape(-1, 3) - km.q0
     off = km.model.offsets()
-    K = control_point_stiffness(km, E, nu)
-    J = km.sample_basis()
-    a = km.sample_areas()
-    counts = [s.points.shape[0] for s in km.samples]
-    spart = np.repeat(np.arange(len(counts)), counts)
-    Gs, _ = km.operators_at(km.sample_points(), with_gradient=False)
-    Sq = sp.csr_matrix(Gs @ Pi)
-    So = sp.csr_matrix(own_operator(km.fit, km.samples) @ Pi)
-    Xb = km.q0 @ R  # beam-frame control points
-    pinned = Xb[:, 0] <= 1e-9
-    held = held_parts(off, pinned)
-    P = len(counts)
-    gam = np.full(P, kappa * E / km.rest.size)
-    gH = kappa_held * E / part_diagonals(km.q0, off)
-    Eg = 2.0 * gamma_matrix(So, Sq, J, a, spart, gam, gH, held).toarray()
-    for c in range(3):
-        K[c * N:(c + 1) * N, c * N:(c + 1) * N] += Eg
-    f = np.zeros(3 * N)
-    Gq = sp.csr_matrix(km.Gamma @ Pi)
-    f[axis * N:(axis + 1) * N] = -rho * g * np.asarray(Gq.T @ km.quadrature_volumes).reshape(-1)
-    free = np.concatenate([~pinned] * 3)
-    u = np.zeros(3 * N)
-    Kff = K[np.ix_(free, free)]
-    try:
-        u[free] = scipy.linalg.solve(Kff, f[free], assume_a="pos")
-    except np.linalg.LinAlgError:
-        u[free] = scipy.linalg.solve(Kff, f[free], assume_a="sym")
-    U = u.reshape(3, N).T
     names = [p.name for p in km.model.parts]
     e = names.index("end_xmax")
     cap = U[off[e]:off[e + 1]]
-    Gc, _ = km.operators_at((R @ np.array([1.0, 0.0, 0.0]))[None, :], with_gradient=False)
-    uc = np.asarray(sp.csr_matrix(Gc @ Pi) @ U)[0]
+    centre = (R @ np.array([1.0, 0.0, 0.0]))[None, :]
+    uc = km.deform(km.q0 + U, centre)[0] - centre[0]
     tip_cp, tip_field = float(-cap[:, axis].mean()), float(-uc[axis])
     return {"tip_cp": tip_cp, "tip_field": tip_field, "solve_s": time.perf_counter() - t0,
-            "error_cp": tip_cp / REF_TIP - 1.0, "error_field": tip_field / REF_TIP - 1.0}
+            "error_cp": tip_cp / REF_TIP - 1.0, "error_field": tip_field / REF_TIP - 1.0,
+            "fixed_control_points": int(system.fixed.size)}
 
 
 #: candidate -> (origins, fit)
