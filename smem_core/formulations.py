@@ -17,7 +17,7 @@ FORMULATIONS: dict[str, dict[str, object]] = {
         "kinematics.fit": "shared_local",
         "kinematics.origins": {"type": "grouped"},
         "kinematics.weights": {"type": "raycast_smooth", "cutoff_scale": 1.0, "threshold": 0.0, "rule": "enclosing"},
-        "quadrature": {"type": "raycast_aligned", "cells_per_part": 4},
+        "quadrature": {"type": "raycast_aligned", "cells_per_part": 4, "points_per_interval": 8},
         "coupling.error": "kernel",
     },
     "paper": {
