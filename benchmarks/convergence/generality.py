@@ -30,7 +30,7 @@ registered origins stage ``grouped`` of ``plugins/origins/grouped.py``); the sha
 monomial columns that are rounding noise, dropping undetermined directions from the quadratic coefficients
 only so affine maps stay exact) and the ``grouped`` rule were found and first written in this study.
 
-Run (about 7.5 minutes on a shared 2-core machine)::
+Run (about 15 minutes on a shared 2-core machine)::
 
     python benchmarks/convergence/generality.py [--only scenes|cantilever] [--scenes a,b]
 
