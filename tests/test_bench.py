@@ -1,4 +1,4 @@
-"""The benchmark harness: sweeps, suites, Pareto fronts, errors against references, result files.
+"""The benchmark harness: suites, Pareto fronts, errors against references, result files.
 
 These tests check what the harness computes and writes, never how long
 anything takes (benchmarks/README.md).
@@ -14,7 +14,8 @@ import pytest
 from smem_core.bench.harness import run_suite
 from smem_core.bench.measures import BaselineReference, make_reference
 from smem_core.bench.report import pareto_front
-from smem_core.bench.suites import apply_point, expand, get_path, is_stress_suite, label, load_suite, set_path
+from smem_core.bench.suites import is_stress_suite, load_suite
+from smem_core.bench.sweep import SweepError, apply_point, label
 from smem_core.errors import SmemError
 
 SPHERE_VOLUME = 4.0 / 3.0 * math.pi  # unit sphere
@@ -34,51 +35,7 @@ def _restore_thread_variables():
             os.environ[var] = value
 
 
-# ---------------------------------------------------------------------- sweeps
-def test_cartesian_sweep_varies_the_last_path_fastest():
-    pts = expand({"cartesian": {"a": [1, 2], "b.c": ["x", "y", "z"]}})
-    assert len(pts) == 6
-    assert pts[0] == {"a": 1, "b.c": "x"}
-    assert pts[1] == {"a": 1, "b.c": "y"}
-    assert pts[3] == {"a": 2, "b.c": "x"}
-
-
-def test_zip_sweep_pairs_values_and_needs_equal_lengths():
-    assert expand({"zip": {"g": [[8, 8], [16, 16]], "n": [2, 4]}}) == [{"g": [8, 8], "n": 2}, {"g": [16, 16], "n": 4}]
-    with pytest.raises(SmemError, match="equal lengths"):
-        expand({"zip": {"g": [1, 2, 3], "n": [2, 4]}})
-
-
-def test_product_and_chain_combine_sweeps():
-    tree = {"chain": [
-        {"product": [{"zip": {"a": [1, 2], "b": [3, 4]}}, {"cartesian": {"c": [5, 6, 7]}}]},
-        {"cartesian": {"a": [0]}},
-    ]}
-    pts = expand(tree)
-    assert len(pts) == 2 * 3 + 1
-    assert pts[0] == {"a": 1, "b": 3, "c": 5}
-    assert pts[5] == {"a": 2, "b": 4, "c": 7}
-    assert pts[-1] == {"a": 0}
-    with pytest.raises(SmemError, match="both set a"):
-        expand({"product": [{"cartesian": {"a": [1]}}, {"cartesian": {"a": [2]}}]})
-
-
-def test_points_set_dotted_scene_paths():
-    scene = {"quadrature": {"type": "raycast", "grid": [8, 8]},
-             "materials": [{"type": "linear", "youngs_modulus": 1.0}]}
-    out = apply_point(scene, {"quadrature.grid": [16, 16], "materials.0.youngs_modulus": 5.0,
-                              "kinematics.weights": {"type": "raycast_qp"}, "integrator.dt": 0.01})
-    assert out["quadrature"] == {"type": "raycast", "grid": [16, 16]}
-    assert out["materials"][0]["youngs_modulus"] == 5.0
-    assert out["kinematics"]["weights"] == {"type": "raycast_qp"}
-    assert get_path(out, "integrator.dt") == 0.01
-    assert scene["quadrature"]["grid"] == [8, 8]  # the base scene is not changed
-    with pytest.raises(SmemError, match="beyond the list"):
-        set_path(out, "materials.3.density", 1.0)
-    assert label({"quadrature.grid": [16, 16], "kinematics.weights": {"type": "raycast_qp", "batch": 1}}) == \
-        "grid=16x16 weights=raycast_qp(batch=1)"
-
-
+# ---------------------------------------------------------------------- suites
 def test_suite_validation_is_strict(tmp_path):
     with pytest.raises(SmemError, match="Additional properties"):
         load_suite({"name": "x", "measures": ["volume"], "sweeps": {}})
@@ -101,6 +58,19 @@ def test_set_changes_the_base_scene_before_the_sweep(tmp_path):
     assert loaded.scene == {"geometry": {"type": "sphere", "radius": 3.0}, "steps": 1}
     assert [apply_point(loaded.scene, p)["geometry"]["radius"] for p in loaded.points] == [4.0, 5.0]
     assert loaded.scene_dir == tmp_path
+
+
+def test_product_sub_sweeps_that_set_one_path_are_refused_naming_the_file_and_both_entries(tmp_path):
+    suite = {"name": "x", "measures": ["volume"], "scene": {"geometry": {"type": "sphere", "radius": 1.0}},
+             "sweep": {"product": [{"cartesian": {"quadrature.grid": [[8, 8]]}},
+                                   {"zip": {"quadrature.grid": [[16, 16]], "quadrature.rule": ["midpoint"]}}]}}
+    (tmp_path / "clash.json").write_text(json.dumps(suite))
+    with pytest.raises(SweepError) as info:
+        load_suite(tmp_path / "clash.json")
+    assert str(info.value).startswith(f"{tmp_path / 'clash.json'}: $.sweep.product[0].cartesian and "
+                                      "$.sweep.product[1].zip both set 'quadrature.grid'")
+    with pytest.raises(SweepError, match=r"^<dict>: \$\.set: sweep path 'geometry\.radius\.x'"):
+        load_suite({**suite, "sweep": {"cartesian": {"quadrature.grid": [[8, 8]]}}, "set": {"geometry.radius.x": 2}})
 
 
 def test_every_shipped_suite_loads():

@@ -9,8 +9,8 @@ import os
 import pytest
 
 from smem_core.bench import stress
-from smem_core.bench.stress import (CLASSES, StressSuiteError, apply_point, configurations, expand,
-                                    load_stress_suite, run_one, run_specs, run_stress)
+from smem_core.bench.stress import (CLASSES, StressSuiteError, apply_point, configurations, load_stress_suite,
+                                    run_one, run_specs, run_stress)
 
 THREAD_VARIABLES = ("SMEM_THREADS", "SMEM_BLAS_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -73,19 +73,6 @@ def spec(scene, point=None, limits=None, group="t"):
 
 
 # ---------------------------------------------------------------------- sweeps and suites
-def test_sweep_trees_expand_like_the_benchmark_suites():
-    tree = {"product": [
-        {"cartesian": {"integrator": [{"type": "a"}, {"type": "b"}]}},
-        {"chain": [{"zip": {"x": [1, 2], "y": [3, 4]}}, {"cartesian": {"x": [0]}}]},
-    ]}
-    pts = expand(tree)
-    assert len(pts) == 2 * 3
-    assert pts[0] == {"integrator": {"type": "a"}, "x": 1, "y": 3}
-    assert pts[-1] == {"integrator": {"type": "b"}, "x": 0}
-    with pytest.raises(StressSuiteError, match="same length"):
-        expand({"zip": {"x": [1], "y": [1, 2]}})
-
-
 def test_a_whole_object_is_set_before_the_paths_below_it_and_run_options_are_split_off():
     scene, run = apply_point(BLOCK, {"integrator.dt": 0.5, "integrator": {"type": "newton_euler"},
                                      "materials.0.type": "stvk", "run.max_steps": 7})
@@ -97,6 +84,33 @@ def test_a_whole_object_is_set_before_the_paths_below_it_and_run_options_are_spl
         apply_point(BLOCK, {"run.steps_please": 3})
     with pytest.raises(StressSuiteError, match="out of range"):
         apply_point(BLOCK, {"materials.3.type": "linear"})
+
+
+def test_a_group_whose_product_sub_sweeps_set_one_path_is_refused_naming_both_entries_and_the_path():
+    suite = load_stress_suite({"bases": {"block": BLOCK}, "groups": [
+        {"name": "ok", "base": "block", "sweep": {"cartesian": {"integrator.dt": [0.1]}}},
+        {"name": "clash", "base": "block", "sweep": {"product": [
+            {"cartesian": {"integrator": [{"type": "newton_euler"}], "integrator.dt": [0.1]}},
+            {"chain": [{"cartesian": {"steps": [2]}}, {"cartesian": {"integrator.dt": [0.2]}}]}]}}]})
+    with pytest.raises(StressSuiteError, match=r"^<dict>: \$\.groups\[1\]\.sweep\.product\[0\]\.cartesian and "
+                                               r"\$\.groups\[1\]\.sweep\.product\[1\]\.chain\[1\]\.cartesian "
+                                               r"both set 'integrator\.dt'"):
+        configurations(suite)
+
+
+def test_a_groups_fixed_paths_join_every_point_and_a_swept_path_replaces_an_equal_one():
+    suite = load_stress_suite({"bases": {"block": BLOCK}, "groups": [
+        {"name": "g", "base": "block", "set": {"integrator.dt": 0.5, "steps": 3, "run.max_steps": 5},
+         "sweep": {"cartesian": {"integrator": [{"type": "newton_euler"}], "steps": [7]}}}]})
+    (run,) = configurations(suite)
+    assert run["scene"]["integrator"] == {"type": "newton_euler", "dt": 0.5}
+    assert run["scene"]["steps"] == 7
+    assert run["run"] == {"max_steps": 5}
+    assert run["label"] == "g integrator=newton_euler steps=7"
+    bad = load_stress_suite({"bases": {"block": BLOCK}, "groups": [
+        {"name": "g", "base": "block", "set": {"materials.2.type": "linear"}}]})
+    with pytest.raises(StressSuiteError, match=r"\$\.groups\[0\] \(g\).*index 2 is out of range"):
+        configurations(bad)
 
 
 def test_the_default_suite_loads_and_spans_the_required_ranges():

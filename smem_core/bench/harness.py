@@ -36,7 +36,8 @@ from ..errors import SmemError
 from . import report
 from .environment import PeakMemory, environment, limit_threads
 from .measures import MEASURES, BaselineReference, CantileverReference, PeerReference, level_of, make_reference
-from .suites import Suite, apply_point, get_path, label, load_suite, matches, swept_paths
+from .suites import Suite, load_suite, swept_paths
+from .sweep import apply_point, format_value, get_path, label, matches
 
 
 # ---------------------------------------------------------------------- building
@@ -495,8 +496,6 @@ def _mark_pareto(rows: list[dict], suite: Suite) -> None:
 
 
 def _base_value(suite: Suite, by: str | None):
-    from .suites import get_path
-
     return get_path(suite.scene, by) if by else None
 
 
@@ -529,15 +528,13 @@ def _facets(rows: list[dict], facet: str | None) -> list[tuple[str, list[dict]]]
     """``[(suffix, rows)]``: one entry per distinct value of the sweep path ``facet`` (peers in every one)."""
     if not facet:
         return [("", rows)]
-    from .suites import _fmt
-
     values: dict[str, Any] = {}
     for r in rows:
         if r.get("kind") != "peer":
             values.setdefault(json.dumps(report.get(r, facet), sort_keys=True), report.get(r, facet))
     out = []
     for key, value in values.items():
-        text = value["type"] if isinstance(value, dict) and "type" in value else _fmt(value)
+        text = value["type"] if isinstance(value, dict) and "type" in value else format_value(value)
         suffix = "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
         subset = [r for r in rows if r.get("kind") == "peer" or json.dumps(report.get(r, facet), sort_keys=True) == key]
         out.append((suffix, subset))

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..output import json_safe
+from .sweep import format_value
 
 
 # ---------------------------------------------------------------------- pareto
@@ -236,13 +237,11 @@ _MARKERS = "osD^v<>phX*"
 
 def _short_value(v) -> str:
     """A compact legend text: stage objects by their type only."""
-    from .suites import _fmt as fmt_value
-
     if isinstance(v, dict) and "type" in v:
         return str(v["type"])
     if isinstance(v, list) and v and all(isinstance(x, dict) and "type" in x for x in v):
         return "+".join(str(x["type"]) for x in v)
-    return fmt_value(v)
+    return format_value(v)
 
 
 def _series_name(row: dict, series) -> str:

@@ -28,17 +28,20 @@ Suite file
       ]
     }
 
-A sweep has the tree form of the benchmark suites (:mod:`smem_core.bench.suites`):
+A sweep has the tree form of the benchmark suites (:mod:`smem_core.bench.sweep`):
 ``{"cartesian": {path: [values]}}``, ``{"zip": {...}}``, ``{"product": [sweeps]}``,
-``{"chain": [sweeps]}``. A path is a dotted scene path (``integrator.dt``,
-``materials.0.youngs_modulus``, ``kinematics.order``; a whole object such as
-``integrator`` is set before the paths below it), or a ``run.`` option of the
-run itself: ``run.max_steps``, ``run.min_steps``, ``run.duration`` [s],
-``run.timeout_s``, ``run.angular_velocity`` (an initial rigid spin [rad/s] about
-the centroid, for a free body), ``run.inject_nan_at_step`` (overwrite the state
-after that step with a NaN: a check that the monitor catches it) and
-``run.sleep_s`` (wait that long before stepping: a check of the timeouts).
-A group's ``set`` applies fixed paths before its sweep. Its ``table`` lays out the markdown:
+``{"chain": [sweeps]}``; the sub-sweeps of a product must set different paths. A path
+is a dotted scene path (``integrator.dt``, ``materials.0.youngs_modulus``,
+``kinematics.order``; a whole object such as ``integrator`` is set before the paths
+below it), or a ``run.`` option of the run itself: ``run.max_steps``,
+``run.min_steps``, ``run.duration`` [s], ``run.timeout_s``, ``run.angular_velocity``
+(an initial rigid spin [rad/s] about the centroid, for a free body),
+``run.inject_nan_at_step`` (overwrite the state after that step with a NaN: a check
+that the monitor catches it) and ``run.sleep_s`` (wait that long before stepping: a
+check of the timeouts).
+A group's ``set`` fixes paths for all its runs: they join every sweep point (a swept path
+equal to a fixed one replaces it; a fixed path below a swept object, ``integrator.dt`` under a
+swept ``integrator``, is set inside it). Its ``table`` lays out the markdown:
 ``rows`` and ``columns`` (swept paths; the others join the rows), ``split`` (one table per
 value, default ``["integrator"]``), ``metrics`` (row fields tabulated the same way below the
 outcomes, e.g. ``max_momentum_drift``), or ``"list": true`` for one line per run.
@@ -88,7 +91,6 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
-import itertools
 import json
 import math
 import multiprocessing
@@ -100,7 +102,8 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
-from .suites import get_path
+from . import sweep
+from .sweep import SweepError, format_value, path_name, point_text
 
 CLASSES = ("stable", "nan", "energy_blowup", "newton_failure", "inverted", "solver_error", "timeout",
            "setup_error", "exception")
@@ -118,90 +121,23 @@ class StressSuiteError(ValueError):
 
 
 # ---------------------------------------------------------------------- sweeps
-def expand(sweep: dict | None) -> list[dict]:
-    """The points ``{path: value}`` of a sweep tree (see the module docs); ``None``: one empty point."""
-    if sweep is None:
-        return [{}]
-    if not isinstance(sweep, dict) or len(sweep) != 1:
-        raise StressSuiteError(f"a sweep is one of {{cartesian|zip|product|chain: ...}}, got {sweep!r}")
-    (kind, body), = sweep.items()
-    if kind == "cartesian":
-        keys = list(body)
-        return [dict(zip(keys, vals)) for vals in itertools.product(*(body[k] for k in keys))]
-    if kind == "zip":
-        lengths = {len(v) for v in body.values()}
-        if len(lengths) != 1:
-            raise StressSuiteError(f"zip: every list needs the same length, got {sorted(lengths)}")
-        n = lengths.pop()
-        return [{k: v[i] for k, v in body.items()} for i in range(n)]
-    if kind == "product":
-        out = [{}]
-        for sub in body:
-            out = [{**a, **b} for a in out for b in expand(sub)]
-        return out
-    if kind == "chain":
-        return [p for sub in body for p in expand(sub)]
-    raise StressSuiteError(f"unknown sweep kind {kind!r}; use cartesian, zip, product or chain")
-
-
-def set_path(data: dict, dotted: str, value: Any) -> None:
-    """Set a dotted path (``materials.0.youngs_modulus``) in nested dicts and lists, creating dicts on the way."""
-    keys = dotted.split(".")
-    cur: Any = data
-    for i, key in enumerate(keys):
-        last = i == len(keys) - 1
-        if isinstance(cur, list):
-            try:
-                idx = int(key)
-            except ValueError:
-                raise StressSuiteError(f"{dotted}: {key!r} indexes a list; give a number") from None
-            if not -len(cur) <= idx < len(cur):
-                raise StressSuiteError(f"{dotted}: index {idx} is out of range (the list has {len(cur)} entries)")
-            if last:
-                cur[idx] = copy.deepcopy(value)
-            else:
-                cur = cur[idx]
-        elif isinstance(cur, dict):
-            if last:
-                cur[key] = copy.deepcopy(value)
-            else:
-                cur = cur.setdefault(key, {})
-        else:
-            raise StressSuiteError(f"{dotted}: {'.'.join(keys[:i])} is not an object or a list")
-
-
 def apply_point(scene: dict, point: dict) -> tuple[dict, dict]:
-    """``(scene, run options)``: the scene with the point's scene paths set (shallow paths first) and
-    the point's ``run.`` options."""
-    out = copy.deepcopy(scene)
+    """``(scene, run options)``: the scene with the point's scene paths set (see
+    :func:`smem_core.bench.sweep.apply_point`) and the point's ``run.`` options."""
     run: dict = {}
-    for path in sorted(point, key=lambda p: p.count(".")):
+    paths: dict = {}
+    for path, value in point.items():
         if path.startswith("run."):
             key = path[4:]
             if key not in _RUN_KEYS:
                 raise StressSuiteError(f"{path}: unknown run option; valid: {', '.join('run.' + k for k in _RUN_KEYS)}")
-            run[key] = point[path]
+            run[key] = value
         else:
-            set_path(out, path, point[path])
-    return out, run
-
-
-def _short(path: str) -> str:
-    return {"integrator.dt": "dt", "materials.0.youngs_modulus": "E", "materials.0.poisson_ratio": "nu",
-            "materials.0.type": "material", "kinematics.order": "order", "integrator.type": "integrator",
-            "geometry.degree": "degree"}.get(path, path.split(".")[-1])
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e4):
-            return f"{v:.0e}".replace("e-0", "e-").replace("e+0", "e").replace("e+", "e")
-        return f"{v:.4g}"
-    if isinstance(v, dict):
-        return str(v.get("type", json.dumps(v, sort_keys=True)))
-    if isinstance(v, list):
-        return "[" + ",".join(_fmt(x) for x in v) + "]"
-    return str(v)
+            paths[path] = value
+    try:
+        return sweep.apply_point(scene, paths), run
+    except SweepError as exc:
+        raise StressSuiteError(str(exc)) from None
 
 
 # ---------------------------------------------------------------------- suite
@@ -261,14 +197,26 @@ def load_stress_suite(source) -> dict:
 
 
 def configurations(suite: dict, only: str | None = None) -> list[dict]:
-    """Every run of a suite: ``{"id", "group", "base", "point", "scene", "run", "limits"}``."""
+    """Every run of a suite: ``{"id", "group", "base", "point", "scene", "run", "limits", "label"}``.
+
+    A group's ``set`` joins every point of its sweep (a swept path equal to a fixed one replaces it;
+    a fixed path below a swept object is set inside it).
+    """
     out = []
-    for g in suite["groups"]:
+    src = suite.get("source", "<dict>")
+    for i, g in enumerate(suite["groups"]):
         base = suite["bases"][g["base"]]
         fixed = g.get("set") or {}
-        for point in expand(g.get("sweep")):
-            full = {**fixed, **point}
-            scene, run = apply_point(base, full)
+        try:
+            points = sweep.expand(g.get("sweep"), f"$.groups[{i}].sweep")
+        except SweepError as exc:
+            raise StressSuiteError(f"{src}: {exc}") from None
+        for point in points:
+            try:
+                scene, run = apply_point(base, {**fixed, **point})
+            except StressSuiteError as exc:
+                raise StressSuiteError(f"{src}: $.groups[{i}] ({g['name']}), set and sweep point "
+                                       f"{point_text(point) or '(none)'}: {exc}") from None
             spec = {"id": len(out), "group": g["name"], "base": g["base"], "point": point, "scene": scene,
                     "run": run, "limits": dict(suite["limits"])}
             spec["label"] = _label(spec)
@@ -281,10 +229,13 @@ def configurations(suite: dict, only: str | None = None) -> list[dict]:
 
 
 def _label(spec: dict) -> str:
-    bits = [spec["group"]]
-    for k, v in spec["point"].items():
-        bits.append(f"{_short(k)}={_fmt(v)}")
-    return " ".join(bits)
+    """``"<group> dt=1e-4 E=1e5 ..."``: the group and the point in the tables' compact form."""
+    return " ".join(filter(None, [spec["group"], point_text(spec["point"], compact=True)]))
+
+
+def _value(v: Any) -> str:
+    """A value in the outcome tables (compact: ``1e-4``, ``[0,0,-1e5]``, objects by their type)."""
+    return format_value(v, compact=True)
 
 
 # ---------------------------------------------------------------------- one run
@@ -561,7 +512,7 @@ def _row_head(spec: dict) -> dict:
     return {"id": spec["id"], "group": spec["group"], "base": spec["base"], "label": spec.get("label", ""),
             "point": spec["point"], "integrator": integ.get("type"), "dt": integ.get("dt"),
             "material": mats[0].get("type"), "youngs_modulus": mats[0].get("youngs_modulus"),
-            "poisson_ratio": mats[0].get("poisson_ratio", 0.3), "order": get_path(sc, "kinematics.order", 2)}
+            "poisson_ratio": mats[0].get("poisson_ratio", 0.3), "order": sweep.get_path(sc, "kinematics.order", 2)}
 
 
 def _finish(row, cls, step, t, message, t_start, monitor=None, integrator=None, system=None, step_times=None) -> dict:
@@ -928,7 +879,7 @@ def _group_tables(g: dict, rows: list[dict]) -> list[str]:
         out = ["| run | outcome | step | message |", "|---|---|---|---|"]
         for r in rows:
             msg = r["message"] if len(r["message"]) < 200 else r["message"][:197] + "..."
-            bits = " ".join(f"{_short(k)}={json.dumps(v) if isinstance(v, dict) else _fmt(v)}"
+            bits = " ".join(f"{path_name(k)}={json.dumps(v) if isinstance(v, dict) else _value(v)}"
                             for k, v in r["point"].items()) or "-"
             out.append(f"| {_mdcell(bits)} | {r['classification']} | {r['first_bad_step'] or ''} | {_mdcell(msg)} |")
         return out + [""]
@@ -951,17 +902,18 @@ def _group_tables(g: dict, rows: list[dict]) -> list[str]:
     for sk in dict.fromkeys(key(r, split) for r in rows):
         sub = [r for r in rows if key(r, split) == sk]
         if split:
-            title = ", ".join(f"{_short(p)} = {_fmt(json.loads(x))}" for p, x in zip(split, sk))
+            title = ", ".join(f"{path_name(p)} = {_value(json.loads(x))}" for p, x in zip(split, sk))
             out += [f"**{title}**", ""]
         ckeys = list(dict.fromkeys(key(r, cols) for r in sub))
         rkeys = list(dict.fromkeys(key(r, rws) for r in sub))
-        head = [" ".join(f"{_short(p)}={_fmt(json.loads(x))}" for p, x in zip(cols, ck) if json.loads(x) is not None)
+        head = [" ".join(f"{path_name(p)}={_value(json.loads(x))}" for p, x in zip(cols, ck)
+                         if json.loads(x) is not None)
                 for ck in ckeys]
-        out.append("| " + (", ".join(_short(p) for p in rws) or "run") + " | " + " | ".join(head) + " |")
+        out.append("| " + (", ".join(path_name(p) for p in rws) or "run") + " | " + " | ".join(head) + " |")
         out.append("|---|" + "---|" * len(ckeys))
         grid = {(key(r, rws), key(r, cols)): r for r in sub}
         for rk in rkeys:
-            name = ", ".join("-" if json.loads(x) is None else _fmt(json.loads(x)) for x in rk) or "-"
+            name = ", ".join("-" if json.loads(x) is None else _value(json.loads(x)) for x in rk) or "-"
             cells = []
             for ck in ckeys:
                 r = grid.get((rk, ck))
@@ -970,10 +922,10 @@ def _group_tables(g: dict, rows: list[dict]) -> list[str]:
         out.append("")
         for metric in table.get("metrics", []):
             out += [f"`{metric}`" + (f" ({title})" if split else "") + ":", ""]
-            out.append("| " + (", ".join(_short(p) for p in rws) or "run") + " | " + " | ".join(head) + " |")
+            out.append("| " + (", ".join(path_name(p) for p in rws) or "run") + " | " + " | ".join(head) + " |")
             out.append("|---|" + "---|" * len(ckeys))
             for rk in rkeys:
-                name = ", ".join(_fmt(json.loads(x)) for x in rk) or "-"
+                name = ", ".join(_value(json.loads(x)) for x in rk) or "-"
                 cells = []
                 for ck in ckeys:
                     r = grid.get((rk, ck))

@@ -20,25 +20,19 @@ A suite is a JSON file (``benchmarks/suites/*.json``)::
       "plots": [{"x": "seconds.total", "y": "error", "series": "quadrature.rule"}]
     }
 
-Sweeps are trees whose leaves map dotted scene paths to lists of values:
-
-- ``{"cartesian": {path: [v, ...], ...}}``: every combination;
-- ``{"zip": {path: [v, ...], ...}}``: the i-th values together (equal lengths);
-- ``{"product": [sweep, ...]}``: every combination of the sub-sweeps' points;
-- ``{"chain": [sweep, ...]}``: the sub-sweeps' points one after the other.
-
+The sweep is a tree of ``cartesian``, ``zip``, ``product`` and ``chain`` nodes
+(:mod:`smem_core.bench.sweep`; the sub-sweeps of a product must set different paths).
 ``set`` changes the base scene (dotted paths, as in a sweep point) before the
 sweep applies. A dotted path addresses the scene (``"quadrature.grid"``,
 ``"kinematics.weights.cutoff"``, ``"materials.0.youngs_modulus"``,
 ``"integrator.dt"``); a path that ends on a stage slot may take a whole stage
 object (``"kinematics.weights": {"type": "raycast_qp"}``). A point is a dict
-``{path: value}``; applying it to the scene sets each path, creating missing
-objects on the way.
+``{path: value}``; applying it to the scene sets each path (shallower paths
+first), creating missing objects on the way.
 """
 from __future__ import annotations
 
 import copy
-import itertools
 import json
 import re
 from dataclasses import dataclass, field
@@ -48,6 +42,7 @@ from typing import Any
 import jsonschema
 
 from ..errors import SmemError
+from .sweep import SweepError, apply_point, expand
 
 _SWEEP_SCHEMA: dict = {
     "$defs": {
@@ -215,9 +210,15 @@ def load_suite(source: str | Path | dict) -> Suite:
         scene_dir = spath.parent
     if scene is None:
         scene = {}
-    scene = apply_point(scene, filled["set"])
+    try:
+        scene = apply_point(scene, filled["set"])
+    except SweepError as exc:
+        raise SweepError(f"{name}: $.set: {exc}") from None
     suite = Suite(data=filled, source=name, scene=scene, scene_dir=scene_dir)
-    suite.points = expand(filled["sweep"]) if filled["sweep"] else [{}]
+    try:
+        suite.points = expand(filled["sweep"])
+    except SweepError as exc:
+        raise SweepError(f"{name}: {exc}") from None
     return suite
 
 
@@ -238,33 +239,6 @@ def is_stress_suite(data) -> bool:
     return isinstance(data, dict) and "groups" in data and "measures" not in data
 
 
-# ---------------------------------------------------------------------- sweeps
-def expand(sweep: dict) -> list[dict]:
-    """The points of a sweep tree (see the module docstring), in order.
-
-    ``cartesian`` varies its last path fastest (like :func:`itertools.product`);
-    ``zip`` needs lists of equal length.
-    """
-    if "cartesian" in sweep:
-        paths = list(sweep["cartesian"])
-        return [dict(zip(paths, combo)) for combo in itertools.product(*(sweep["cartesian"][p] for p in paths))]
-    if "zip" in sweep:
-        paths = list(sweep["zip"])
-        lengths = {p: len(sweep["zip"][p]) for p in paths}
-        if len(set(lengths.values())) != 1:
-            raise SmemError(f"zip sweep: the value lists must have equal lengths, got {lengths}")
-        return [dict(zip(paths, combo)) for combo in zip(*(sweep["zip"][p] for p in paths))]
-    if "product" in sweep:
-        out = [{}]
-        for sub in sweep["product"]:
-            pts = expand(sub)
-            out = [_merge(a, b) for a in out for b in pts]
-        return out
-    if "chain" in sweep:
-        return [p for sub in sweep["chain"] for p in expand(sub)]
-    raise SmemError(f"a sweep is one of cartesian, zip, product, chain; got keys {sorted(sweep)}")
-
-
 def swept_paths(suite: "Suite") -> list[str]:
     """Every path some sweep point of the suite sets, in first-seen order."""
     out: list[str] = []
@@ -273,97 +247,3 @@ def swept_paths(suite: "Suite") -> list[str]:
             if path not in out:
                 out.append(path)
     return out
-
-
-def _merge(a: dict, b: dict) -> dict:
-    clash = set(a) & set(b)
-    if clash:
-        raise SmemError(f"product sweep: the sub-sweeps both set {', '.join(sorted(clash))}")
-    return {**a, **b}
-
-
-def set_path(data: dict, dotted: str, value: Any) -> None:
-    """Set ``data[a][b][...] = value`` for ``dotted = "a.b..."``; integer keys index lists;
-    missing objects are created."""
-    keys = [k for k in dotted.split(".") if k]
-    if not keys:
-        raise SmemError("empty sweep path")
-    cur: Any = data
-    for i, key in enumerate(keys):
-        last = i == len(keys) - 1
-        if isinstance(cur, list):
-            try:
-                idx = int(key)
-            except ValueError:
-                raise SmemError(f"sweep path {dotted!r}: {key!r} indexes a list; use an integer") from None
-            if idx >= len(cur):
-                raise SmemError(f"sweep path {dotted!r}: index {idx} beyond the list of {len(cur)}")
-            if last:
-                cur[idx] = copy.deepcopy(value)
-            else:
-                cur = cur[idx]
-            continue
-        if not isinstance(cur, dict):
-            raise SmemError(f"sweep path {dotted!r}: {'.'.join(keys[:i])!r} is not an object")
-        if last:
-            cur[key] = copy.deepcopy(value)
-        else:
-            cur = cur.setdefault(key, {})
-
-
-def get_path(data: Any, dotted: str, default: Any = None) -> Any:
-    """``data[a][b]...`` for ``"a.b..."`` (integer keys index lists), or ``default``."""
-    cur = data
-    for key in (k for k in dotted.split(".") if k):
-        if isinstance(cur, list):
-            try:
-                cur = cur[int(key)]
-            except (ValueError, IndexError):
-                return default
-        elif isinstance(cur, dict) and key in cur:
-            cur = cur[key]
-        else:
-            return default
-    return cur
-
-
-def apply_point(scene: dict, point: dict) -> dict:
-    """A copy of ``scene`` with every ``path: value`` of the point set."""
-    out = copy.deepcopy(scene)
-    for path, value in point.items():
-        set_path(out, path, value)
-    return out
-
-
-def label(point: dict) -> str:
-    """A short readable label of a sweep point: ``"grid=16x16 rule=midpoint"``."""
-    if not point:
-        return "base"
-    return " ".join(f"{_short(path)}={_fmt(value)}" for path, value in point.items())
-
-
-def _short(path: str) -> str:
-    parts = path.split(".")
-    if len(parts) >= 2 and parts[-1] == "type":
-        return parts[-2]
-    return parts[-1]
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, dict):
-        if "type" in value:
-            rest = {k: v for k, v in value.items() if k != "type"}
-            return value["type"] + ("(" + ",".join(f"{k}={_fmt(v)}" for k, v in rest.items()) + ")" if rest else "")
-        return ",".join(f"{k}={_fmt(v)}" for k, v in value.items())
-    if isinstance(value, list):
-        return "x".join(_fmt(v) for v in value)
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
-
-
-def matches(point: dict, where: dict | None) -> bool:
-    """Whether a sweep point sets every ``path: value`` of ``where`` (values compared as JSON)."""
-    if not where:
-        return False
-    return all(json.dumps(point.get(k), sort_keys=True) == json.dumps(v, sort_keys=True) for k, v in where.items())
