@@ -13,7 +13,7 @@ import pytest
 
 from smem_core.bench.harness import run_suite
 from smem_core.bench.measures import BaselineReference, make_reference
-from smem_core.bench.report import pareto_front
+from smem_core.bench.report import pareto_front, write_rows, write_text
 from smem_core.bench.suites import is_stress_suite, load_suite
 from smem_core.bench.sweep import SweepError, apply_point, label
 from smem_core.errors import SmemError
@@ -86,6 +86,25 @@ def test_every_shipped_suite_loads():
 
 
 # ---------------------------------------------------------------------- pareto
+def test_results_files_are_replaced_whole_with_the_permissions_of_a_plain_write(tmp_path):
+    path = tmp_path / "results.csv"
+    write_rows(path, [["a", "b"], [1, 2.5]])
+    assert path.read_bytes() == b"a,b\r\n1,2.5\r\n"  # the csv module's line ends
+    (tmp_path / "plain.md").write_text("x\n")
+    write_text(tmp_path / "results.md", "# title\n")
+    assert (tmp_path / "results.md").read_text(encoding="utf-8") == "# title\n"
+    assert os.stat(path).st_mode == os.stat(tmp_path / "results.md").st_mode == os.stat(tmp_path / "plain.md").st_mode
+
+    def rows_that_fail():
+        yield ["c"]
+        raise RuntimeError("interrupted")
+
+    with pytest.raises(RuntimeError, match="interrupted"):
+        write_rows(path, rows_that_fail())
+    assert path.read_bytes() == b"a,b\r\n1,2.5\r\n"  # the old file, whole
+    assert sorted(os.listdir(tmp_path)) == ["plain.md", "results.csv", "results.md"]  # no temporary file left
+
+
 def test_pareto_front_on_hand_made_points():
     # (time, error): (2, 3) dominates (3, 4); (5, 5) is dominated by everything before it;
     # the duplicate (2, 3) does not dominate its twin; a NaN point is never on the front

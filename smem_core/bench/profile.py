@@ -737,16 +737,20 @@ def _json_default(o):
 
 
 def write_results(result: dict, out) -> Path:
+    """``results.json``, ``results.md`` and one ``cprofile_<scene>.txt`` per profiled scene into ``out``,
+    each written atomically (:func:`smem_core.bench.report.write_text`)."""
+    from .report import write_text  # here: importing this module loads no numpy
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     slim = copy.deepcopy(result)
     for p in slim["profiles"]:
         text = p.pop("cprofile_top", None)
         if text:
-            (out / f"cprofile_{p['scene'].replace(' ', '_')}.txt").write_text(text)
+            write_text(out / f"cprofile_{p['scene'].replace(' ', '_')}.txt", text)
             p["cprofile_file"] = f"cprofile_{p['scene'].replace(' ', '_')}.txt"
-    (out / "results.json").write_text(json.dumps(slim, indent=1, default=_json_default) + "\n")
-    (out / "results.md").write_text(markdown(slim))
+    write_text(out / "results.json", json.dumps(slim, indent=1, default=_json_default) + "\n")
+    write_text(out / "results.md", markdown(slim))
     return out
 
 

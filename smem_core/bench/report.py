@@ -5,14 +5,19 @@ addressed with dots (``"seconds.total"``, ``"errors.volume"``). Plots put one
 row key against another on log-log axes, one marker per series (a sweep path
 or the FEM peers), optionally only the rows a ``where`` selects, and mark the Pareto front: the rows that no other row beats
 in both coordinates (lower is better on both axes).
+
+The results files, the stress suite's and the profiler's too, are written atomically
+(:func:`write_text`, :func:`write_rows`): an interrupted run leaves whole files.
 """
 from __future__ import annotations
 
 import csv
 import json
 import math
+import os
+import secrets
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -85,8 +90,37 @@ def _number(v) -> float:
 
 
 # ---------------------------------------------------------------------- files
+def write_text(path: Path, text: str) -> None:
+    """Write a results file (UTF-8) atomically: into a temporary file beside ``path``, then moved onto it,
+    so that an interrupted run leaves the previous file or the new one, never half of one."""
+    _write_atomically(path, lambda fh: fh.write(text), newline=None)
+
+
+def write_rows(path: Path, rows: Iterable[list]) -> None:
+    """Write CSV lines (the header first) atomically, as :func:`write_text` does."""
+    _write_atomically(path, lambda fh: csv.writer(fh).writerows(rows), newline="")
+
+
+def _write_atomically(path: Path, write: Callable[[Any], Any], newline: str | None) -> None:
+    """``write(file)`` into ``.<name>.<pid>.<random>.tmp`` beside ``path``, then :func:`os.replace` it onto ``path``.
+
+    The temporary file is created as :func:`open` creates one (mode 0o666 less the umask), so the result has
+    the permissions a plain write gives it; if ``write`` fails, ``path`` is unchanged and no file is left.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with open(fd, "w", encoding="utf-8", newline=newline) as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_json(path: Path, result: dict) -> None:
-    path.write_text(json.dumps(json_safe(result), indent=2) + "\n", encoding="utf-8")
+    write_text(path, json.dumps(json_safe(result), indent=2) + "\n")
 
 
 def _csv_cell(v):
@@ -113,11 +147,8 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         for k in f:
             if k not in cols:
                 cols.append(k)
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(paths + cols)
-        for r, f in zip(rows, flat):
-            w.writerow([_csv_cell(get(r, p)) for p in paths] + [_csv_cell(f.get(c)) for c in cols])
+    write_rows(path, [paths + cols] + [[_csv_cell(get(r, p)) for p in paths] + [_csv_cell(f.get(c)) for c in cols]
+                                       for r, f in zip(rows, flat)])
 
 
 def _fmt(v, digits=5) -> str:
@@ -228,7 +259,7 @@ def write_markdown(path: Path, result: dict, plots: list[str]) -> None:
         lines.append(f"> {note}")
     if plots:
         lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # ---------------------------------------------------------------------- plots

@@ -90,7 +90,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import csv
 import json
 import math
 import multiprocessing
@@ -795,19 +794,22 @@ CSV_COLUMNS = ("id", "group", "base", "label", "integrator", "material", "order"
 
 
 def write_results(result: dict, out) -> Path:
+    """``results.json``, ``results.csv`` (one line per run) and ``results.md`` into ``out``, each written
+    atomically (:func:`smem_core.bench.report.write_text`)."""
+    from .report import write_rows, write_text  # here: importing this module loads no numpy
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(_finite(result), indent=1, default=_json_default) + "\n")
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        point_keys = sorted({k for r in result["rows"] for k in r.get("point", {})})
-        w.writerow(list(CSV_COLUMNS) + point_keys + ["integrator_info"])
-        for r in result["rows"]:
-            cells = [_csv(r.get(c)) for c in CSV_COLUMNS]
-            cells += [_csv(r.get("point", {}).get(k)) for k in point_keys]
-            cells.append(json.dumps(r.get("integrator_info", {}), default=_json_default))
-            w.writerow(cells)
-    (out / "results.md").write_text(markdown(result))
+    write_text(out / "results.json", json.dumps(_finite(result), indent=1, default=_json_default) + "\n")
+    point_keys = sorted({k for r in result["rows"] for k in r.get("point", {})})
+    lines = [list(CSV_COLUMNS) + point_keys + ["integrator_info"]]
+    for r in result["rows"]:
+        cells = [_csv(r.get(c)) for c in CSV_COLUMNS]
+        cells += [_csv(r.get("point", {}).get(k)) for k in point_keys]
+        cells.append(json.dumps(r.get("integrator_info", {}), default=_json_default))
+        lines.append(cells)
+    write_rows(out / "results.csv", lines)
+    write_text(out / "results.md", markdown(result))
     return out
 
 
