@@ -312,7 +312,7 @@ def _cmd_bench(args) -> int:
         try:
             result = run_stress(path, out, only=args.only, quiet=args.quiet)
         except StressSuiteError as exc:
-            raise SmemError(f"{path}: {exc}") from None
+            raise SmemError(str(exc)) from None  # the message names the file
         summaries.append({"suite": name, "out": str(out), "runs": len(result["rows"]),
                           "counts": result["counts"]["total"], "wall_seconds": round(result["wall_s"], 1)})
     try:

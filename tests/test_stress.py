@@ -113,6 +113,20 @@ def test_a_groups_fixed_paths_join_every_point_and_a_swept_path_replaces_an_equa
         configurations(bad)
 
 
+def test_smem_bench_names_a_bad_stress_suite_once_with_the_json_path(tmp_path, capsys):
+    from smem_core.cli import main
+
+    path = tmp_path / "clash.json"
+    group = {"name": "g", "base": "block",
+             "sweep": {"product": [{"cartesian": {"steps": [1]}}, {"cartesian": {"steps": [2]}}]}}
+    path.write_text(json.dumps({"name": "s", "bases": {"block": BLOCK}, "groups": [group]}))
+    assert main(["bench", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert capsys.readouterr().err == (f"smem: error: {path}: $.groups[0].sweep.product[0].cartesian and "
+                                       "$.groups[0].sweep.product[1].cartesian both set 'steps': the sub-sweeps of a "
+                                       "product must set different paths (give the alternatives of one path in a "
+                                       "chain)\n")
+
+
 def test_the_default_suite_loads_and_spans_the_required_ranges():
     path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "suites", "stress.json")
     suite = load_stress_suite(path)
