@@ -217,6 +217,12 @@ def test_the_curved_p2_peer_meshes_the_cylinder_and_agrees_with_beam_theory():
     assert res.end_deflection == pytest.approx(eb, rel=0.02)
     f_eb = 1.875104 ** 2 / (2 * math.pi) * math.sqrt(E * math.pi * r ** 4 / 4 / (rho * math.pi * r * r * L ** 4))
     assert res.first_frequency == pytest.approx(f_eb, rel=0.02)
+    # the second is the other bending plane of the round section (equal but for the mesh's asymmetry), the third
+    # the second bending mode: Euler-Bernoulli's ratio (4.694091 / 1.875104)^2 = 6.267, lowered by shear and
+    # rotary inertia (Timoshenko, r / L = 0.05: about 1 %); torsion (49 Hz) and extension (79 Hz) lie above
+    assert res.second_frequency == pytest.approx(res.first_frequency, rel=2e-3)
+    assert res.third_frequency == pytest.approx(f_eb * (4.694091 / 1.875104) ** 2, rel=0.03)
+    assert res.first_frequency <= res.second_frequency <= res.third_frequency
 
 
 def test_the_curved_p2_peer_meshes_a_hollow_tube():

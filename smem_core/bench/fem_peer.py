@@ -89,11 +89,17 @@ def factor(Kf):
 
 def first_frequency(Kf, Mf, lu) -> float:
     """Lowest eigenfrequency [Hz] of (Kf, Mf) by shift-invert Lanczos about 0 on the factor ``lu`` of Kf."""
+    return frequencies(Kf, Mf, lu, 1)[0]
+
+
+def frequencies(Kf, Mf, lu, count: int) -> list[float]:
+    """The ``count`` lowest eigenfrequencies [Hz] of (Kf, Mf), ascending, by shift-invert Lanczos about 0 on the
+    factor ``lu`` of Kf."""
     import scipy.sparse.linalg as spla
 
     op = spla.LinearOperator(Kf.shape, matvec=lu.solve, dtype=float)
-    vals = spla.eigsh(Kf, k=1, M=Mf, sigma=0.0, which="LM", OPinv=op, return_eigenvectors=False)
-    return float(math.sqrt(float(vals.min())) / (2.0 * math.pi))
+    vals = spla.eigsh(Kf, k=int(count), M=Mf, sigma=0.0, which="LM", OPinv=op, return_eigenvectors=False)
+    return [float(math.sqrt(float(v)) / (2.0 * math.pi)) for v in np.sort(vals)]
 
 
 def solve_cantilever(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2), *, static: bool = True,

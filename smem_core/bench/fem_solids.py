@@ -11,7 +11,7 @@ linear isotropic elasticity:
   y = 0, gravity along -z, perpendicular to the arc's plane): :func:`solve_torus_arc`.
 
 The answer is the quantity smem's ``end_deflection`` measure gives: the area mean over the free end face of
-the displacement along the gravity, and the first eigenfrequency (shift-invert Lanczos about 0). Timed by
+the displacement along the gravity, and the three lowest eigenfrequencies (shift-invert Lanczos about 0). Timed by
 stage, the meshing included.
 
 gmsh and scikit-fem are the optional dependency ``smem[bench]``.
@@ -42,8 +42,8 @@ def _libs():
 @dataclass
 class SolidResult:
     """One P2 solve of a curved solid: element size h [m], tetrahedra, dofs (scalar unknowns),
-    end_deflection [m] (area mean over the free end of the displacement along the gravity), first_frequency [Hz]
-    or None,
+    end_deflection [m] (area mean over the free end of the displacement along the gravity), first_frequency,
+    second_frequency and third_frequency [Hz] (the three lowest, ascending) or None,
     volume [m^3] of the mesh, seconds per stage (mesh, assembly, factor, static_solve, eigen_solve; static)."""
 
     h: float
@@ -51,6 +51,8 @@ class SolidResult:
     dofs: int
     end_deflection: float | None = None
     first_frequency: float | None = None
+    second_frequency: float | None = None
+    third_frequency: float | None = None
     volume: float | None = None
     seconds: dict = field(default_factory=dict)
 
@@ -152,7 +154,8 @@ def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: f
             return density * dot(a, b)
 
         t0 = time.perf_counter()
-        res.first_frequency = fem_peer.first_frequency(Kf, skfem.asm(mass, basis)[free][:, free].tocsc(), lu)
+        res.first_frequency, res.second_frequency, res.third_frequency = fem_peer.frequencies(
+            Kf, skfem.asm(mass, basis)[free][:, free].tocsc(), lu, 3)
         sec["eigen_solve"] = time.perf_counter() - t0
     sec["static"] = sec["mesh"] + sec["assembly"] + sec["factor"] + sec["static_solve"]
     res.seconds = sec

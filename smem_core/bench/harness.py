@@ -35,7 +35,8 @@ import numpy as np
 from ..errors import SmemError
 from . import report
 from .environment import PeakMemory, environment, limit_threads
-from .measures import MEASURES, BaselineReference, CantileverReference, PeerReference, level_of, make_reference
+from .measures import (FREQUENCIES, MEASURES, BaselineReference, CantileverReference, PeerReference, level_of,
+                       make_reference)
 from .suites import Suite, load_suite, swept_paths
 from .sweep import apply_point, format_value, get_path, label, matches
 
@@ -214,11 +215,12 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
         secs = dict(res.seconds)
         secs["total"] = secs.get("static", 0.0) + secs.get("eigen_solve", 0.0)
         values = {"end_deflection": res.end_deflection, "first_frequency": res.first_frequency,
+                  "second_frequency": res.second_frequency, "third_frequency": res.third_frequency,
                   "volume": res.volume}
         rows.append({"kind": "peer", "series": series, "label": f"{series} h={h:g}", "point": {}, "status": "ok",
                      "seconds": secs, "memory": {"peak_mib": mem.peak_mib, "increase_mib": mem.increase_mib},
                      "sizes": {"dofs": res.dofs, "tetrahedra": res.tetrahedra, "h": res.h}, "values": values})
-        for key in ("end_deflection", "first_frequency"):
+        for key in ("end_deflection", *FREQUENCIES):
             if values[key] is not None:
                 answers.setdefault(key, []).append(values[key])
         sizes.append(float(h))

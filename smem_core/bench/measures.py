@@ -68,6 +68,9 @@ def _mechanics(name):
     return compute
 
 
+#: the modal measures, lowest first (the curved FEM peer gives all three)
+FREQUENCIES = ("first_frequency", "second_frequency", "third_frequency")
+
 MEASURES: dict[str, Measure] = {
     m.name: m
     for m in (
@@ -83,6 +86,10 @@ MEASURES: dict[str, Measure] = {
                 "area mean [m]", _mechanics("end_deflection")),
         Measure("first_frequency", "mechanics", "first eigenfrequency of the pinned model [Hz]",
                 _mechanics("first_frequency")),
+        Measure("second_frequency", "mechanics", "second eigenfrequency of the pinned model [Hz]",
+                _mechanics("second_frequency")),
+        Measure("third_frequency", "mechanics", "third eigenfrequency of the pinned model [Hz]",
+                _mechanics("third_frequency")),
         Measure("steps", "mechanics", "seconds per time step (median and spread)", _mechanics("steps")),
         Measure("twist_energy", "mechanics", "elastic energy of a small prescribed end twist [J]",
                 _mechanics("twist_energy")),
@@ -290,7 +297,8 @@ def _gradient_difference(a, ga, b, gb) -> float:
 class PeerReference(Reference):
     """The in-run FEM peer's answers (set by the harness): for curved solids with no closed form.
 
-    Config keys name the measures it references (``end_deflection``, ``first_frequency``): ``"peer"``
+    Config keys name the measures it references (``end_deflection``, ``first_frequency``, ``second_frequency``,
+    ``third_frequency``, ``twist_energy``): ``"peer"``
     (the P2 peer's Richardson extrapolation in the element size, or its finest answer) or a number.
     """
 
@@ -312,8 +320,23 @@ class PeerReference(Reference):
         return out
 
 
+class ClosedFormReference(Reference):
+    """Values the suite gives, one number per measure (``{"type": "closed_form", "twist_energy": 0.0189}``), for
+    a problem with an exact answer that the suite's description derives (Saint-Venant torsion of a round bar)."""
+
+    type = "closed_form"
+
+    def values(self, scene):
+        out = {}
+        for key, value in self.config.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise SmemError(f"reference {key}: a closed_form reference gives numbers, got {value!r}")
+            out[key] = float(value)
+        return out
+
+
 REFERENCES = {cls.type: cls for cls in (Reference, ExactSolidReference, CantileverReference, BaselineReference,
-                                        PeerReference)}
+                                        PeerReference, ClosedFormReference)}
 
 
 def make_reference(config: dict | None) -> Reference:

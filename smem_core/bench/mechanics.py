@@ -18,6 +18,8 @@ units, materials, loads and conditions of the scene apply), timed as
   free DOFs at the rest state (shift-invert Lanczos, ``eigsh`` about 0, on a
   dense Cholesky or sparse LU factor of K; timed ``eigen_solve``). The error
   term's mass is part of M.
+- ``second_frequency``, ``third_frequency`` [Hz]: the next two roots, from one shift-invert Lanczos solve for
+  the three lowest (``eigsh`` with k = 3; timed ``modes_solve``); a cantilever's bending pair is two of them.
 - ``twist_energy`` [J]: the potential energy after the scene's static solve
   (a prescribed end rotation, no loads), to compare with Saint-Venant
   torsion; None for a scene whose integrator is not static.
@@ -107,6 +109,10 @@ class Mechanics:
             out = {"end_deflection": self._end_deflection(q)}
         elif name == "first_frequency":
             out = {"first_frequency": self._first_frequency()}
+        elif name in ("second_frequency", "third_frequency"):
+            f = self._modes()
+            out = {"second_frequency": f[1], "third_frequency": f[2]}
+            self._values["second_frequency"] = self._values["third_frequency"] = out
         elif name == "twist_energy":
             if self.integrator is None or not self.integrator.static:
                 out = {"twist_energy": None}
@@ -164,6 +170,13 @@ class Mechanics:
         return float((a @ (u @ down)) / a.sum())
 
     def _first_frequency(self) -> float:
+        return self._frequencies(1, "eigen_solve", "first_frequency")[0]
+
+    def _modes(self) -> list[float]:
+        return self._frequencies(3, "modes_solve", "second_frequency")
+
+    def _frequencies(self, count: int, timer: str, name: str) -> list[float]:
+        """The ``count`` lowest eigenfrequencies [Hz], ascending (shift-invert Lanczos about 0)."""
         sysm = self.system
         q0 = sysm.q0.reshape(-1)
         t0 = time.perf_counter()
@@ -173,15 +186,16 @@ class Mechanics:
             if isinstance(K, np.ndarray):  # shift-invert Lanczos on a dense Cholesky factor of K
                 factor = scipy.linalg.cho_factor(K)
                 inv = spla.LinearOperator(K.shape, matvec=lambda x: scipy.linalg.cho_solve(factor, x), dtype=float)
-                lam = spla.eigsh(K, k=1, M=M, sigma=0.0, which="LM", OPinv=inv, return_eigenvectors=False)[0]
+                lam = spla.eigsh(K, k=count, M=M, sigma=0.0, which="LM", OPinv=inv, return_eigenvectors=False)
             else:
-                lam = spla.eigsh(sp.csc_matrix(K), k=1, M=sp.csc_matrix(M), sigma=0.0, which="LM",
-                                 return_eigenvectors=False)[0]
-        self.measure_seconds["eigen_solve"] = time.perf_counter() - t0
-        if lam <= 0:
-            raise SmemError(f"first_frequency: the stiffness has a non-positive eigenvalue ({lam:.3g}); the model is "
+                lam = spla.eigsh(sp.csc_matrix(K), k=count, M=sp.csc_matrix(M), sigma=0.0, which="LM",
+                                 return_eigenvectors=False)
+        self.measure_seconds[timer] = time.perf_counter() - t0
+        lam = np.sort(lam)
+        if lam[0] <= 0:
+            raise SmemError(f"{name}: the stiffness has a non-positive eigenvalue ({lam[0]:.3g}); the model is "
                             "not held (check the boundary conditions)")
-        return math.sqrt(float(lam)) / (2.0 * math.pi)
+        return [math.sqrt(float(v)) / (2.0 * math.pi) for v in lam]
 
     # ------------------------------------------------------------------ time steps
     @property
