@@ -183,7 +183,7 @@ def _refined_parts(stage, refine: dict) -> SizeEstimate:
 def model_estimates(sc: "Scene", model: "Model") -> list[SizeEstimate]:
     """Estimates for preprocessing ``model`` as the scene says: parts, triangles, the quadrature rule's."""
     out = [parts_estimate(len(model.parts), "$.geometry", "use a model with fewer parts")]
-    out.append(triangle_estimate(model, int(sc.get("tessellation.resolution", 8))))
+    out.append(triangle_estimate(model, int(sc.get("tessellation.resolution"))))
     rule = sc.stage("quadrature")
     estimate = getattr(rule, "estimate", None)
     if callable(estimate):

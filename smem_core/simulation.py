@@ -257,8 +257,8 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
     if disc is None:
         pre = preprocess(sc, cache=cache, log=log)
         disc = pre.disc
-    disc = disc.with_unit(LENGTH_UNITS[sc.get("length_unit", "m")])
-    coupling = sc.get("coupling") or {}
+    disc = disc.with_unit(LENGTH_UNITS[sc.get("length_unit")])
+    coupling = sc.get("coupling")
     if sc.multibody and len(disc.bodies) != len(sc.data["bodies"]):
         raise SmemError(f"{sc.source}: $.bodies: the scene has {len(sc.data['bodies'])} bodies but the "
                         f"discretisation {max(1, len(disc.bodies))}; preprocess the scene (smem_core.simulation.preprocess)")
@@ -275,9 +275,9 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
         origin = np.asarray(disc.origin, dtype=float)
         system = MechanicalSystem.build(
             disc, loads=sc.stages("loads"),
-            kappa=float(coupling.get("kappa", 1.0)), kappa_mass=float(coupling.get("kappa_mass", 0.1)),
-            length=coupling.get("length"), error=coupling.get("error", "blend"),
-            kappa_held=float(coupling.get("kappa_held", 1e4)),
+            kappa=float(coupling["kappa"]), kappa_mass=float(coupling["kappa_mass"]),
+            length=coupling["length"], error=coupling.get("error", "blend"),
+            kappa_held=float(coupling["kappa_held"]),
             terms=sc.stages("terms"), load_model=lambda: load_model(sc, origin), base_dir=str(sc.base_dir),
             **per_body,
         )
@@ -388,7 +388,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     system, _ = build_system(sc, pre.disc)
     t_system = time.perf_counter() - t0
     steps = int(sc.get("steps"))
-    spf = int(sc.get("steps_per_frame", 1))
+    spf = int(sc.get("steps_per_frame"))
     integrator.setup(system, steps)
     unit = system.unit
     model = load_model(sc, pre.disc.origin)
@@ -474,7 +474,7 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
 
     try:
         with _Interrupt(log) as stop:
-            res = int(sc.get("tessellation.resolution", 8))
+            res = int(sc.get("tessellation.resolution"))
             scene_model = model.in_scene_coordinates()  # the writers' model and frames: origin added back
             for w in sc.stages("output"):
                 w.open(run, scene_model, res, scene=sc)
@@ -560,7 +560,7 @@ def _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_time
         "dofs": system.n_dofs, "free_dofs": system.n_free_dofs, "control_points": system.n_control_points,
         "parts": system.disc.n_parts, "quadrature_points": system.disc.n_points,
         "local_origin": [float(x) for x in pre.disc.origin],
-        "samples": int(system.disc.sample_points.shape[0]), "length_unit": sc.get("length_unit", "m"),
+        "samples": int(system.disc.sample_points.shape[0]), "length_unit": sc.get("length_unit"),
         "integrator": {"type": integrator.type, **integrator.config, "steps": steps, "steps_per_frame": spf,
                        "info": info},
         "frames": frame + 1,
