@@ -59,7 +59,7 @@ def build_level(scene: dict, scene_dir: Path, level: str) -> tuple[dict, dict]:
         model = sc.stage("geometry").load()
         seconds["geometry"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        mesh = scene_mesh(model, int(sc.get("tessellation.resolution", 8)))
+        mesh = scene_mesh(model, int(sc.get("tessellation.resolution")))
         caster = mesh.caster()
         seconds["tessellation"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -184,9 +184,12 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
     if kind not in wanted:
         raise SmemError(f"{suite.source}: peer problem {spec.get('problem')!r} needs a {' or '.join(wanted)} geometry "
                         f"in the base scene, got {kind!r}")
-    mats = suite.scene.get("materials") or [{}]
-    mat = mats[0]
-    acc = np.asarray((suite.scene.get("loads") or [{}])[0].get("acceleration", [0.0, -9.8, 0.0]), dtype=float)
+    sc = _load(suite.scene, suite.scene_dir)  # the base scene with its defaults filled
+    geo = sc.get("geometry")
+    mat = (sc.get("materials") or [{}])[0]
+    loads = sc.get("loads")
+    gravity = sc.registry.get("load", "gravity").params["acceleration"].default  # the scene has no load
+    acc = np.asarray(loads[0].get("acceleration", gravity) if loads else gravity, dtype=float)
     g = float(np.linalg.norm(acc))
     down = np.array([0.0, 0.0, -1.0]) if kind == "torus_arc" else np.array([0.0, -1.0, 0.0])
     if not np.allclose(acc, g * down, rtol=0.0, atol=1e-12 * max(g, 1.0)):
@@ -195,16 +198,15 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
     material = (float(mat["youngs_modulus"]), float(mat["poisson_ratio"]), float(mat["density"]), g)
     if kind == "torus_arc":
         def solve(h):
-            return fem_solids.solve_torus_arc(float(geo.get("major", 1.0)), float(geo.get("minor", 0.05)),
-                                              float(geo.get("angle", 90.0)), *material, h,
-                                              modal=bool(spec.get("modal", True)))
+            return fem_solids.solve_torus_arc(float(geo["major"]), float(geo["minor"]), float(geo["angle"]), *material,
+                                              h, modal=bool(spec.get("modal", True)))
     else:
         tube = kind == "tube"
-        radius = float(geo.get("outer", 0.5) if tube else geo.get("radius", 0.5))
-        inner = float(geo.get("inner", 0.4)) if tube else 0.0
+        radius = float(geo["outer"] if tube else geo["radius"])
+        inner = float(geo["inner"]) if tube else 0.0
 
         def solve(h):
-            return fem_solids.solve_cylinder(radius, float(geo.get("height", 1.0)), *material, h,
+            return fem_solids.solve_cylinder(radius, float(geo["height"]), *material, h,
                                              modal=bool(spec.get("modal", True)), inner=inner)
     series = "FEM P2 curved"
     rows, answers, sizes = [], {}, []

@@ -42,7 +42,9 @@ from .references import Cantilever
 
 
 class Mechanics:
-    """A configuration's mechanical system and what the measures ask of it (see the module docs)."""
+    """A configuration's mechanical system and what the measures ask of it (see the module docs).
+
+    scene: the loaded :class:`~smem_core.scene.Scene` (defaults filled); kin: its kinematic model."""
 
     def __init__(self, scene, kin):
         from ..dynamics.discretisation import Discretisation
@@ -57,7 +59,7 @@ class Mechanics:
         t0 = time.perf_counter()
         self.system, _ = build_system(scene, disc)
         self.seconds["system"] = time.perf_counter() - t0
-        self.unit = LENGTH_UNITS[scene.get("length_unit", "m")]
+        self.unit = LENGTH_UNITS[scene.get("length_unit")]
         cfg = scene.get("integrator")
         self.integrator = scene.stage("integrator") if cfg is not None else None
         self._values: dict = {}
@@ -157,7 +159,7 @@ class Mechanics:
         down = np.zeros(3)
         for load in self.scene.data.get("loads") or []:
             if load.get("type") == "gravity":
-                down += np.asarray(load.get("acceleration", [0.0, -9.8, 0.0]), dtype=float)
+                down += np.asarray(load["acceleration"], dtype=float)
         down = down / np.linalg.norm(down) if np.linalg.norm(down) > 0 else np.array([0.0, -1.0, 0.0])
         a = kin.sample_areas()[on]
         u = (kin.sample_basis() @ (q / self.unit - q0))[on] * self.unit
