@@ -44,24 +44,25 @@ class FrameStore:
 
 def frame_rate(scene) -> float | None:
     """Frames per second of a run of ``scene``: ``1 / (dt * steps_per_frame)`` (a static solver:
-    its pseudo-time step ``1 / steps``), or None without a scene or an integrator."""
+    its pseudo-time step ``1 / steps``), or None without a scene or an integrator. ``scene``: the run's
+    loaded :class:`~smem_core.scene.Scene` (defaults filled)."""
     if scene is None or scene.get("integrator") is None:
         return None
     steps = int(scene.get("steps", 1))
     dt = scene.stage("integrator").time_step(steps)
-    return 1.0 / (dt * int(scene.get("steps_per_frame", 1)))
+    return 1.0 / (dt * int(scene.get("steps_per_frame")))
 
 
 def length_unit(scene) -> str:
     """The scene's ``length_unit`` (``"m"`` without a scene)."""
-    return "m" if scene is None else str(scene.get("length_unit", "m"))
+    return "m" if scene is None else str(scene.get("length_unit"))
 
 
 def gravity_axis(scene) -> int | None:
     """Index (0, 1, 2) of the coordinate axis the scene's first gravity load mostly points along."""
     for load in (scene.get("loads") or []) if scene is not None else []:
         if load.get("type") == "gravity":
-            a = np.abs(np.asarray(load.get("acceleration", [0.0, -9.8, 0.0]), dtype=float))
+            a = np.abs(np.asarray(load["acceleration"], dtype=float))
             if a.max() > 0:
                 return int(np.argmax(a))
     return None
