@@ -293,6 +293,20 @@ def test_baseline_comparison_rejects_different_quadratures():
         BaselineReference.compare(a, b)
 
 
+def test_cantilever_reference_defaults_by_the_beam():
+    # the design beam of docs/design.md section 13 defaults to its converged 3-D values (14.722 mm, 5.0912 Hz);
+    # another beam to the in-run FEM peer's; a choice the suite gives wins over both
+    design = {"geometry": {"type": "slab_beam"}}
+    longer = {"geometry": {"type": "slab_beam", "length": 2.0}}
+    ref = make_reference({"type": "cantilever"})
+    ref.peer_values.update(tip_deflection=0.25, first_frequency=1.5)
+    assert ref.values(design) == {"tip_deflection": 0.014722, "first_frequency": 5.0912}
+    assert ref.values(longer) == {"tip_deflection": 0.25, "first_frequency": 1.5}
+    chosen = make_reference({"type": "cantilever", "tip_deflection": 0.5, "first_frequency": "peer"})
+    chosen.peer_values["first_frequency"] = 1.5
+    assert chosen.values(design) == {"tip_deflection": 0.5, "first_frequency": 1.5}
+
+
 # ---------------------------------------------------------------------- the FEM peer in a suite
 def test_peer_rows_and_their_errors(tmp_path):
     pytest.importorskip("skfem")

@@ -168,6 +168,10 @@ class ExactSolidReference(Reference):
         return out
 
 
+#: a reference setting whose default depends on the beam (:meth:`CantileverReference._pick` resolves it)
+BY_BEAM = object()
+
+
 class CantileverReference(Reference):
     """The cantilever of each configuration's scene (:meth:`Cantilever.from_scene`).
 
@@ -180,8 +184,9 @@ class CantileverReference(Reference):
     """
 
     type = "cantilever"
-    #: tip_deflection and first_frequency default by the beam instead: "design" for the design beam, else "peer"
-    defaults = {"twist_energy": "saint_venant"}
+    #: tip_deflection and first_frequency default by the beam (:data:`BY_BEAM`): "design" for the design beam,
+    #: else "peer"
+    defaults = {"tip_deflection": BY_BEAM, "first_frequency": BY_BEAM, "twist_energy": "saint_venant"}
 
     def __init__(self, config):
         super().__init__(config)
@@ -194,7 +199,9 @@ class CantileverReference(Reference):
             raise SmemError(f"reference cantilever: {exc}") from None
 
     def _pick(self, key, beam):
-        choice = self.config.get(key, "design" if beam.is_design_beam() else "peer")
+        choice = self.setting(key)
+        if choice is BY_BEAM:
+            choice = "design" if beam.is_design_beam() else "peer"
         if isinstance(choice, (int, float)):
             return float(choice)
         analytic = {
