@@ -183,12 +183,24 @@ class Cantilever:
     @classmethod
     def from_scene(cls, data: dict) -> "Cantilever":
         """The beam a scene describes: a ``slab_beam`` (or ``box`` from x = 0) geometry along x, the first
-        material, and the gravity load (|g|; 9.8 m/s^2 without one)."""
+        material, and the gravity load (|g|). ``data``: a scene dict, raw or loaded; the keys it leaves out
+        take their stages' declared defaults, and a scene without a material or a gravity load takes the
+        class's (the design beam's) Young's modulus, Poisson's ratio, density and gravity."""
+        from ..params import fill_defaults
+        from ..plugin_host import get_registry
+
+        registry = get_registry()
+
+        def filled(kind: str, cfg: dict) -> dict:
+            return fill_defaults(registry.get(kind, cfg["type"]).params, cfg)
+
         geo = data["geometry"]
+        if geo["type"] in ("slab_beam", "box"):
+            geo = filled("geometry", geo)
         if geo["type"] == "slab_beam":
-            if geo.get("axis", "x") != "x":
+            if geo["axis"] != "x":
                 raise ValueError("the cantilever reference expects a beam along x")
-            length, width, height = geo.get("length", 1.0), geo.get("width", 0.1), geo.get("height", 0.1)
+            length, width, height = geo["length"], geo["width"], geo["height"]
         elif geo["type"] == "box":
             lo, hi = np.asarray(geo["lower"], float), np.asarray(geo["upper"], float)
             if abs(lo[0]) > 0 or not (np.isclose(lo[1], -hi[1]) and np.isclose(lo[2], -hi[2])):
@@ -196,15 +208,16 @@ class Cantilever:
             length, width, height = hi - lo
         else:
             raise ValueError(f"the cantilever reference cannot read a {geo['type']!r} geometry; use slab_beam or box")
-        mats = data.get("materials") or [{}]
-        m = mats[0]
-        g = 9.8
+        mats = data.get("materials") or []
+        m = filled("material", mats[0]) if mats else {}
+        g = cls.gravity
         for load in data.get("loads") or []:
             if load.get("type") == "gravity":
-                g = float(np.linalg.norm(load.get("acceleration", [0.0, -9.8, 0.0])))
+                g = float(np.linalg.norm(filled("load", load)["acceleration"]))
         return cls(length=float(length), width=float(width), height=float(height),
-                   youngs_modulus=float(m.get("youngs_modulus", 1e8)), poisson_ratio=float(m.get("poisson_ratio", 0.3)),
-                   density=float(m.get("density", 1000.0)), gravity=g)
+                   youngs_modulus=float(m.get("youngs_modulus", cls.youngs_modulus)),
+                   poisson_ratio=float(m.get("poisson_ratio", cls.poisson_ratio)),
+                   density=float(m.get("density", cls.density)), gravity=g)
 
 
 # ---------------------------------------------------------------------- exact solids
