@@ -505,13 +505,17 @@ def _t_of(integrator, step: int, steps: int) -> float:
 
 
 def _row_head(spec: dict) -> dict:
+    """The row's configuration, read from its raw scene (it may not load: a setup error has a row too)."""
+    from ..scene_spec import SECTIONS
+
     sc = spec["scene"]
     integ = sc.get("integrator") or {}
     mats = sc.get("materials") or [{}]
+    order = sweep.get_path(sc, "kinematics.order", SECTIONS["kinematics"]["order"].default)
     return {"id": spec["id"], "group": spec["group"], "base": spec["base"], "label": spec.get("label", ""),
             "point": spec["point"], "integrator": integ.get("type"), "dt": integ.get("dt"),
             "material": mats[0].get("type"), "youngs_modulus": mats[0].get("youngs_modulus"),
-            "poisson_ratio": mats[0].get("poisson_ratio", 0.3), "order": sweep.get_path(sc, "kinematics.order", 2)}
+            "poisson_ratio": mats[0].get("poisson_ratio", 0.3), "order": order}
 
 
 def _finish(row, cls, step, t, message, t_start, monitor=None, integrator=None, system=None, step_times=None) -> dict:
