@@ -276,7 +276,7 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
         system = MechanicalSystem.build(
             disc, loads=sc.stages("loads"),
             kappa=float(coupling["kappa"]), kappa_mass=float(coupling["kappa_mass"]),
-            length=coupling["length"], error=coupling.get("error", "blend"),
+            length=coupling["length"], error=coupling["error"],
             kappa_held=float(coupling["kappa_held"]),
             terms=sc.stages("terms"), load_model=lambda: load_model(sc, origin), base_dir=str(sc.base_dir),
             **per_body,

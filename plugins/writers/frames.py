@@ -48,7 +48,7 @@ def frame_rate(scene) -> float | None:
     loaded :class:`~smem_core.scene.Scene` (defaults filled)."""
     if scene is None or scene.get("integrator") is None:
         return None
-    steps = int(scene.get("steps", 1))
+    steps = int(scene.get("steps"))
     dt = scene.stage("integrator").time_step(steps)
     return 1.0 / (dt * int(scene.get("steps_per_frame")))
 

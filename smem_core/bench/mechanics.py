@@ -81,7 +81,7 @@ class Mechanics:
         t0 = time.perf_counter()
         with self._threads():
             if self.integrator is not None and self.integrator.static:
-                steps = max(int(self.scene.get("steps", 1)), 1)
+                steps = max(int(self.scene.get("steps")), 1)
                 self.integrator.setup(sysm, steps)
                 q = run_steps(self.integrator, sysm, self.integrator.initial_state(sysm), steps).state.q
             else:
