@@ -102,8 +102,11 @@ SECTIONS: dict[str, dict[str, Param]] = {
             "large locks)",
             default=1.0, minimum=0,
         ),
-        "kappa_mass": Param("number", "error-term mass: mu_E = kappa_mass rho l (dimensionless)", default=0.1,
-                            minimum=0),
+        "kappa_mass": Param(
+            "json", "error-term mass: mu_E = kappa_mass rho l (dimensionless); null: 0.1 kappa, so that the motions "
+            "only the error term holds keep their frequencies, sqrt(kappa E / (kappa_mass rho)) / l, whatever kappa",
+            default=None, schema={"type": ["number", "null"], "minimum": 0},
+        ),
         "length": Param(
             "json", "the model length l of gamma and mu_E; null: the bounding-box diagonal", default=None,
             unit="model length", schema={"type": ["number", "null"], "exclusiveMinimum": 0},

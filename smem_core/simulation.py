@@ -275,7 +275,7 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
         origin = np.asarray(disc.origin, dtype=float)
         system = MechanicalSystem.build(
             disc, loads=sc.stages("loads"),
-            kappa=float(coupling["kappa"]), kappa_mass=float(coupling["kappa_mass"]),
+            kappa=float(coupling["kappa"]), kappa_mass=None if coupling["kappa_mass"] is None else float(coupling["kappa_mass"]),
             length=coupling["length"], error=coupling["error"],
             kappa_held=float(coupling["kappa_held"]),
             terms=sc.stages("terms"), load_model=lambda: load_model(sc, origin), base_dir=str(sc.base_dir),

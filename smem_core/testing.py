@@ -466,7 +466,7 @@ def make_stage(kind: str, config: dict):
 
 
 def small_system(material: dict | None = None, *, model: str = "box", order: int = 2, loads=(), conditions=(),
-                 kappa: float = 1.0, kappa_mass: float = 0.1, terms=()):
+                 kappa: float = 1.0, kappa_mass: float | None = None, terms=()):
     """A :class:`~smem_core.dynamics.MechanicalSystem` on :func:`small_discretisation`.
 
     material: a material scene object (default neo-Hookean, E = 1e5 Pa, nu = 0.3,

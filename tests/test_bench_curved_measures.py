@@ -61,3 +61,19 @@ def test_a_closed_form_reference_takes_numbers_only():
     assert ref.values({}) == {"twist_energy": 1.5}
     with pytest.raises(SmemError, match="twist_energy.*numbers"):
         make_reference({"type": "closed_form", "twist_energy": "peer"}).values({})
+
+
+def test_kappa_moves_neither_the_deflection_nor_the_three_frequencies(tmp_path):
+    # the default's error term acts on the motions the fits do not see, and its mass follows its stiffness
+    # (coupling.kappa_mass null = 0.1 kappa): those motions' frequencies stay where they are and the rest of the
+    # system does not see them. With kappa_mass fixed at 0.1, kappa = 0.01 brought a motion held by the error
+    # term alone down to 15.8 Hz, below the cylinder's second bending mode (third frequency -41 %, measured).
+    # Issue target: less than 0.5 % over kappa 0.01 ... 100.
+    suite = _suite("cylinder_convergence", {"cartesian": {"geometry.refine.u": [4], "coupling.kappa": [0.01, 1.0, 100.0]}},
+                   measures=["end_deflection", "first_frequency", "second_frequency", "third_frequency"],
+                   reference={"type": "none"})
+    rows = run_suite(suite, tmp_path, plots=False, log=lambda *a: None)["rows"]
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    for key in ("end_deflection", "first_frequency", "second_frequency", "third_frequency"):
+        vals = [r["values"][key] for r in rows]
+        assert max(vals) - min(vals) <= 1e-6 * abs(vals[1]), (key, vals)

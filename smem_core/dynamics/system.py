@@ -37,7 +37,9 @@ from .energies import ElasticTerm, QuadraticTerm, kron3
 from .materials import assign_materials, point_densities
 from .terms import TermContext, TermSum
 
-#: default error-term coefficients (dimensionless)
+#: default error-term coefficients (dimensionless): kappa, and kappa_mass per unit kappa where kappa_mass is not
+#: given (the error term's mass then follows its stiffness, so the frequencies of the motions it alone holds,
+#: sqrt(gamma / mu) = sqrt(kappa E / (kappa_mass rho)) / l, do not move with kappa)
 KAPPA = 1.0
 KAPPA_MASS = 0.1
 
@@ -104,7 +106,7 @@ class MechanicalSystem:
     # ------------------------------------------------------------------ building
     @classmethod
     def build(cls, disc: Discretisation, materials: Sequence, loads: Sequence = (), conditions: Sequence = (), *,
-              kappa: float = KAPPA, kappa_mass: float = KAPPA_MASS, length: float | None = None,
+              kappa: float = KAPPA, kappa_mass: float | None = None, length: float | None = None,
               error: str = "blend", kappa_held: float = 1e4,
               where: dict | None = None, terms: Sequence = (),
               load_model=None, base_dir: str | None = None, initial_velocity=None,
@@ -112,7 +114,7 @@ class MechanicalSystem:
         """Assemble the system of a discretisation (in model units, ``disc.unit`` metres each).
 
         materials / loads / conditions: stage instances; ``length``: the model length ``l`` in
-        model units (default: the bounding-box diagonal). ``where``: JSON paths of the stage
+        model units (default: the bounding-box diagonal); ``kappa_mass``: None for ``KAPPA_MASS * kappa``. ``where``: JSON paths of the stage
         lists for messages (defaults ``$.materials``, ``$.loads``, ``$.boundary_conditions``, ``$.terms``).
         terms: the scene's :class:`~smem_core.stages.term.Term` stages, bound here; ``load_model``: a
         callable returning the model (for terms that need its surfaces); ``base_dir``: the scene's folder.
@@ -128,6 +130,8 @@ class MechanicalSystem:
         """
         where = {"materials": "$.materials", "loads": "$.loads", "boundary_conditions": "$.boundary_conditions",
                  "coupling": "$.coupling", "terms": "$.terms", **(where or {})}
+        if kappa_mass is None:
+            kappa_mass = KAPPA_MASS * float(kappa)
         for name, val in (("kappa", kappa), ("kappa_mass", kappa_mass)):
             if not (np.isfinite(val) and val >= 0):
                 raise SmemError(f"{where['coupling']}.{name}: must be a finite number >= 0, got {val!r}")
@@ -141,7 +145,7 @@ class MechanicalSystem:
                 raise SmemError(
                     f"{where['coupling']}: kappa and kappa_mass are both 0, but the fits see only {seen} of the {N} "
                     "control-point motions per coordinate: the others would have neither mass nor stiffness and "
-                    "every solve would be singular; give both a positive value (defaults: kappa 1, kappa_mass 0.1)")
+                    "every solve would be singular; give both a positive value (defaults: kappa 1, kappa_mass 0.1 kappa)")
         if k == 0:
             raise SmemError("quadrature: the model has no quadrature point; refine the quadrature grid")
         n_bodies = max(1, len(disc.bodies))
