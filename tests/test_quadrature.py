@@ -349,3 +349,46 @@ def test_cells_per_part_gives_each_segment_of_a_refined_cylinder_four_cells_alon
     assert along_z == [8 * 4]  # 8 segments of length 1/8, each at least 4 cells
     assert fine.report["points"] == 2 * coarse.report["points"]  # cells_per_piece 2 gave 2 per segment
     assert fine.total_volume == pytest.approx(np.pi * 0.05 ** 2, rel=1e-9)  # moment-fitted: exact
+
+
+def test_a_thin_part_refines_only_the_blocks_it_lies_in():
+    from smem_plugins.quadrature.raycast_aligned import block_counts
+
+    # this axis: pieces [0, 1], [1, 1.5], [1.5, 4]; the other: [0, 0.5], [0.5, 2], [2, 4]. A big part spans
+    # everything, a thin one [1, 1.5] x [0, 0.5]; 4 cells per part and axis, the grid alone gives 1 per piece
+    pieces, other = np.array([0.0, 1.0, 1.5, 4.0]), np.array([0.0, 0.5, 2.0, 4.0])
+    spans = np.array([[0.0, 4.0], [1.0, 1.5]])
+    other_spans = np.array([[0.0, 4.0], [0.0, 0.5]])
+    k = block_counts(pieces, np.ones(3, dtype=int), spans, other, other_spans, 4, 1e-9)
+    # the big part: ceil(length / (4 / 4)) = 1, 1, 3 cells; the thin one: 0.5 / (0.5 / 4) = 4 cells in the
+    # blocks it touches ([0, 0.5] and, at its edge, [0.5, 2]), not in [2, 4]
+    np.testing.assert_array_equal(k, [[1, 1, 1], [4, 4, 1], [3, 3, 3]])
+    # without the per-part bound the grid's counts stand
+    np.testing.assert_array_equal(block_counts(pieces, np.ones(3, dtype=int), spans, other, other_spans, 0, 1e-9),
+                                  np.ones((3, 3)))
+
+
+def test_a_small_box_beside_a_big_one_refines_its_own_blocks_and_the_volume_stays_exact():
+    from smem_core.testing import make_stage
+    from smem_plugins.quadrature.raycast_aligned import cell_edges
+
+    big = box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    small = box((0.5, 1.5, 0.0), (0.55, 1.55, 0.05))  # a 5 cm cube beside the big one
+    model = Model(parts=big.parts + small.parts, source="test")
+    q = make_stage("quadrature", {"type": "raycast_aligned", "cells_per_part": 4, "axis": "z",
+                                  "moment_fit": "off"}).build(model)
+    # boxes are cut exactly by the rays and tiled by the cells: exact without moment fitting
+    assert q.total_volume == pytest.approx(1.0 + 0.05 ** 3, rel=1e-12)
+    # the tensor grid would give every strip that crosses the small cube its 4 cells across the big one
+    boxes = np.stack([p.bounding_box() for p in model.parts])
+    lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
+    tol = 0.02 * float(np.linalg.norm(hi - lo))
+
+    def edges(a):
+        from smem_plugins.quadrature.raycast_aligned import part_breakpoints
+
+        return cell_edges(lo[a], hi[a], 8, part_breakpoints(model, a, tol), tol, 2, boxes[:, :, a], 4)
+
+    tensor_rays = (edges(0).size - 1) * (edges(1).size - 1) * 2 * 2
+    assert q.report["cell_blocks"] > 1
+    assert q.report["rays"] < tensor_rays

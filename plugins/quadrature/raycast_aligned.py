@@ -76,6 +76,12 @@ def split_intervals(a: np.ndarray, b: np.ndarray, breaks: np.ndarray, tol: float
     return np.concatenate(owner), np.concatenate(lo), np.concatenate(hi)
 
 
+def _edges(pieces: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Edges of ``counts[i]`` equal cells in each piece ``[pieces[i], pieces[i + 1]]``."""
+    edges = [np.linspace(pieces[i], pieces[i + 1], counts[i] + 1)[:-1] for i in range(pieces.size - 1)]
+    return np.concatenate(edges + [[pieces[-1]]])
+
+
 def cell_edges(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: float,
                per_piece: int = 1, spans: np.ndarray | None = None, per_part: int = 0) -> np.ndarray:
     """Edges of ``n`` cells over [lo, hi]; with ``breaks``, every break inside is an edge and the
@@ -98,6 +104,41 @@ def cell_edges(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: flo
                 counts[i] = max(counts[i], int(np.ceil(lengths[i] / width - 1e-9)))
     edges = [np.linspace(pieces[i], pieces[i + 1], counts[i] + 1)[:-1] for i in range(lengths.size)]
     return np.concatenate(edges + [[hi]])
+
+
+def _pieces(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: float, per_piece: int):
+    """(edges of the pieces between breaks (m + 1,), cells per piece from the grid alone (m,))."""
+    if breaks is None:
+        breaks, per_piece = np.zeros(0), 1
+    inner = breaks[(breaks > lo + tol) & (breaks < hi - tol)]
+    pieces = np.concatenate([[lo], inner, [hi]])
+    return pieces, np.maximum(int(per_piece), np.round(n * np.diff(pieces) / (hi - lo)).astype(int))
+
+
+def block_counts(pieces: np.ndarray, base: np.ndarray, spans: np.ndarray, other: np.ndarray,
+                 other_spans: np.ndarray, per_part: int, tol: float) -> np.ndarray:
+    """(m, k) cells along this axis in each block (piece i here x piece j of the other transverse axis).
+
+    pieces (m + 1,), other (k + 1,): piece edges; base (m,): the grid's cells per piece; spans, other_spans
+    (P, 2): the parts' extents along this axis and the other. A part of non-zero extent here that spans
+    piece i and touches piece j of the other axis makes block (i, j) at least ``per_part`` cells per its
+    extent: a thin part refines the blocks it lies in, not the whole strip of the tensor grid."""
+    counts = np.repeat(base[:, None], other.size - 1, axis=1)
+    if per_part <= 0:
+        return counts
+    extent = spans[:, 1] - spans[:, 0]
+    lengths = np.diff(pieces)
+    touch = (other_spans[:, 0][:, None] <= other[1:][None, :] + tol) & \
+        (other_spans[:, 1][:, None] >= other[:-1][None, :] - tol)  # (P, k)
+    for i in range(lengths.size):
+        a, b = pieces[i], pieces[i + 1]
+        over = (extent > tol) & (spans[:, 0] <= a + tol) & (spans[:, 1] >= b - tol)
+        if not over.any():
+            continue
+        width = np.where(touch[over], extent[over][:, None], np.inf).min(axis=0) / per_part  # (k,)
+        need = np.where(np.isfinite(width), np.ceil(lengths[i] / width - 1e-9), 0).astype(int)
+        counts[i] = np.maximum(counts[i], need)
+    return counts
 
 
 #: a surface whose normal is within this cosine of perpendicular to the rays runs along them
@@ -207,25 +248,42 @@ class AlignedRaycastQuadrature(QuadratureRule):
         per_part = int(cfg["cells_per_part"])
         boxes = np.stack([p.bounding_box() for p in model.parts])
         aligned = cut and cfg["align_cells"]
-        e1 = cell_edges(box[0, a1], box[1, a1], shape[0], part_breakpoints(model, a1, tol) if aligned else None,
-                        tol, per, boxes[:, :, a1], per_part)
-        e2 = cell_edges(box[0, a2], box[1, a2], shape[1], part_breakpoints(model, a2, tol) if aligned else None,
-                        tol, per, boxes[:, :, a2], per_part)
+        b1 = part_breakpoints(model, a1, tol) if aligned else None
+        b2 = part_breakpoints(model, a2, tol) if aligned else None
+        p1, n1 = _pieces(box[0, a1], box[1, a1], shape[0], b1, tol, per)
+        p2, n2 = _pieces(box[0, a2], box[1, a2], shape[1], b2, tol, per)
+        s1, s2 = (boxes[:, :, a1], boxes[:, :, a2]) if aligned else (boxes[:, :0], boxes[:, :0])
+        k1 = block_counts(p1, n1, s1, p2, s2, per_part if aligned else 0, tol)  # (m1, m2)
+        k2 = block_counts(p2, n2, s2, p1, s1, per_part if aligned else 0, tol).T  # (m1, m2)
         nt = int(cfg["transverse_points"])
         gx, gw = interval_rule("gauss_legendre", nt)
-        c1 = (e1[:-1, None] + np.diff(e1)[:, None] * gx[None, :]).ravel()
-        w1 = (np.diff(e1)[:, None] * gw[None, :]).ravel()
-        c2 = (e2[:-1, None] + np.diff(e2)[:, None] * gx[None, :]).ravel()
-        w2 = (np.diff(e2)[:, None] * gw[None, :]).ravel()
-        g1, g2 = np.meshgrid(c1, c2, indexing="ij")
-        area = np.outer(w1, w2).ravel()
+        tensor = bool(np.all(k1 == k1[:, :1]) and np.all(k2 == k2[:1, :]))
+        if tensor:  # every block of a strip needs the same cells: one tensor grid
+            blocks = [(_edges(p1, k1[:, 0]), _edges(p2, k2[0, :]))]
+        else:
+            blocks = [(np.linspace(p1[i], p1[i + 1], k1[i, j] + 1), np.linspace(p2[j], p2[j + 1], k2[i, j] + 1))
+                      for i in range(p1.size - 1) for j in range(p2.size - 1)]
         ext = box[1] - box[0]
         start = box[0, axis] - 0.01 * max(ext[axis], diag, 1e-300)
-        origins = np.zeros((g1.size, 3))
-        origins[:, a1] = g1.ravel()
-        origins[:, a2] = g2.ravel()
+        parts_o, parts_a = [], []
+        for e1, e2 in blocks:
+            c1 = (e1[:-1, None] + np.diff(e1)[:, None] * gx[None, :]).ravel()
+            w1 = (np.diff(e1)[:, None] * gw[None, :]).ravel()
+            c2 = (e2[:-1, None] + np.diff(e2)[:, None] * gx[None, :]).ravel()
+            w2 = (np.diff(e2)[:, None] * gw[None, :]).ravel()
+            g1, g2 = np.meshgrid(c1, c2, indexing="ij")
+            o = np.zeros((g1.size, 3))
+            o[:, a1] = g1.ravel()
+            o[:, a2] = g2.ravel()
+            parts_o.append(o)
+            parts_a.append(np.outer(w1, w2).ravel())
+        origins = np.concatenate(parts_o)
         origins[:, axis] = start
-        grid = RayGrid(axis, (a1, a2), (c1.size, c2.size), origins, np.array([np.nan, np.nan]), float(start))
+        area = np.concatenate(parts_a)
+        n_cells = int(sum((e1.size - 1) * (e2.size - 1) for e1, e2 in blocks))
+        cells = [int(blocks[0][0].size - 1), int(blocks[0][1].size - 1)] if tensor else [n_cells]
+        grid = RayGrid(axis, (a1, a2), (len(origins), 1) if not tensor else (cells[0] * nt, cells[1] * nt),
+                       origins, np.array([np.nan, np.nan]), float(start))
         iv, stats = cast_intervals(model, caster, mesh, grid, cfg["inside_rule"], int(cfg["refine"]))
         breaks = part_breakpoints(model, axis, tol) - start if cut else np.zeros(0)
         owner, lo, hi = split_intervals(iv.a, iv.b, breaks, tol)
@@ -239,8 +297,8 @@ class AlignedRaycastQuadrature(QuadratureRule):
         if len(vol) == 0:
             raise empty_quadrature_error("raycast_aligned", f"{stats['rays']} rays, {stats['hits']} hits")
         vol, fit_info = apply_moment_fit(cfg["moment_fit"], pts, vol, model, stats)
-        report = {"type": self.type, "axis": "xyz"[axis], "grid": list(shape), "cells": [int(e1.size - 1),
-                  int(e2.size - 1)], "transverse_points": nt, "points_per_interval": int(len(x)),
+        report = {"type": self.type, "axis": "xyz"[axis], "grid": list(shape), "cells": cells,
+                  "cell_blocks": 1 if tensor else len(blocks), "transverse_points": nt, "points_per_interval": int(len(x)),
                   "breakpoints": cfg["breakpoints"], "pieces": int(lo.size),
                   "inside_rule": cfg["inside_rule"], "refine": int(cfg["refine"]), **stats,
                   "cells_per_piece": per, "cells_per_part": per_part, **axis_info, **fit_info,
