@@ -18,7 +18,11 @@ surfaces and inside test) with two changes (docs/convergence.md):
   the plain grid. The grid cells can also be cut at the part-box breakpoints of the
   two transverse axes (``align_cells``): the cells then tile the intervals between
   breakpoints, ``grid`` cells spread over them in proportion to their length (at
-  least one each).
+  least one each). With ``cells_per_part`` each block between two neighbouring
+  breakpoints of each transverse axis gets its own cells, enough for the parts
+  that lie in it, so a thin part refines its own blocks and not the whole strip
+  of a tensor grid across the model (where every block of a strip needs the same
+  cells, as on every study case, the cells are the tensor grid's).
 
 For a box-like model whose parts meet on planes (the slab cantilever) the pieces of
 the rule then coincide with the parts, so the kinks of the weights at part
@@ -84,26 +88,15 @@ def _edges(pieces: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 def cell_edges(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: float,
                per_piece: int = 1, spans: np.ndarray | None = None, per_part: int = 0) -> np.ndarray:
-    """Edges of ``n`` cells over [lo, hi]; with ``breaks``, every break inside is an edge and the
-    cells are spread over the pieces in proportion to their lengths (at least ``per_piece`` each);
-    with ``spans`` ((m, 2) the parts' extents along the axis) and ``per_part``, every part of
-    non-zero extent spans at least ``per_part`` cells."""
-    if breaks is None:
-        breaks, per_piece, spans = np.zeros(0), 1, None
-    inner = breaks[(breaks > lo + tol) & (breaks < hi - tol)]
-    pieces = np.concatenate([[lo], inner, [hi]])
-    lengths = np.diff(pieces)
-    counts = np.maximum(int(per_piece), np.round(n * lengths / (hi - lo)).astype(int))
-    if spans is not None and per_part > 0:
-        extent = spans[:, 1] - spans[:, 0]
-        for i in range(lengths.size):
-            a, b = pieces[i], pieces[i + 1]
-            over = (extent > tol) & (spans[:, 0] <= a + tol) & (spans[:, 1] >= b - tol)
-            if over.any():
-                width = extent[over].min() / per_part
-                counts[i] = max(counts[i], int(np.ceil(lengths[i] / width - 1e-9)))
-    edges = [np.linspace(pieces[i], pieces[i + 1], counts[i] + 1)[:-1] for i in range(lengths.size)]
-    return np.concatenate(edges + [[hi]])
+    """Edges of ``n`` cells over [lo, hi] along one axis, as one strip of a tensor grid: with ``breaks``, every
+    break inside is an edge and the cells are spread over the pieces in proportion to their lengths (at least
+    ``per_piece`` each); with ``spans`` ((m, 2) the parts' extents along the axis) and ``per_part``, every part
+    of non-zero extent spans at least ``per_part`` cells (:func:`block_counts` with the other axis one piece)."""
+    pieces, base = _pieces(lo, hi, n, breaks, tol, per_piece)
+    if breaks is None or spans is None:
+        return _edges(pieces, base)
+    counts = block_counts(pieces, base, spans, np.array([-np.inf, np.inf]), np.zeros((len(spans), 2)), per_part, tol)
+    return _edges(pieces, counts[:, 0])
 
 
 def _pieces(lo: float, hi: float, n: int, breaks: np.ndarray | None, tol: float, per_piece: int):
@@ -202,7 +195,8 @@ class AlignedRaycastQuadrature(QuadratureRule):
         "cells_per_piece": Param("integer", "with align_cells: at least this many cells between two "
                                  "neighbouring part-box planes", default=2, minimum=1, maximum=64),
         "cells_per_part": Param("integer", "with align_cells: every part spans at least this many cells along "
-                                "each transverse axis (0: no such bound); unlike cells_per_piece it does not "
+                                "each transverse axis (0: no such bound), in the blocks of the grid it lies in (a thin part "
+                                "does not refine the whole strip across the model); unlike cells_per_piece it does not "
                                 "multiply the slivers between many overlapping parts' boxes", default=0,
                                 minimum=0, maximum=64),
         "axis": Param("string", "ray direction; auto: the axis along which the least surface runs parallel to "
@@ -280,6 +274,9 @@ class AlignedRaycastQuadrature(QuadratureRule):
         origins = np.concatenate(parts_o)
         origins[:, axis] = start
         area = np.concatenate(parts_a)
+        if not tensor:  # row-major like the tensor grid's, so that the same cells give the same points in order
+            order = np.lexsort((origins[:, a2], origins[:, a1]))
+            origins, area = origins[order], area[order]
         n_cells = int(sum((e1.size - 1) * (e2.size - 1) for e1, e2 in blocks))
         cells = [int(blocks[0][0].size - 1), int(blocks[0][1].size - 1)] if tensor else [n_cells]
         grid = RayGrid(axis, (a1, a2), (len(origins), 1) if not tensor else (cells[0] * nt, cells[1] * nt),
