@@ -305,6 +305,13 @@ def test_cantilever_reference_defaults_by_the_beam():
     chosen = make_reference({"type": "cantilever", "tip_deflection": 0.5, "first_frequency": "peer"})
     chosen.peer_values["first_frequency"] = 1.5
     assert chosen.values(design) == {"tip_deflection": 0.5, "first_frequency": 1.5}
+    # the second and third frequencies are referenced only where the suite names them
+    modal = make_reference({"type": "cantilever", "second_frequency": "peer", "third_frequency": 30.0})
+    modal.peer_values["second_frequency"] = 5.2
+    assert modal.values(design) == {"tip_deflection": 0.014722, "first_frequency": 5.0912,
+                                    "second_frequency": 5.2, "third_frequency": 30.0}
+    with pytest.raises(SmemError, match="third_frequency: unknown choice 'design'"):
+        make_reference({"type": "cantilever", "third_frequency": "design"}).values(design)
 
 
 # ---------------------------------------------------------------------- the FEM peer in a suite

@@ -237,3 +237,15 @@ def test_the_curved_p2_peer_meshes_a_hollow_tube():
     assert res.volume == pytest.approx(area * L, rel=2e-3)
     eb = rho * g * area * L ** 4 / (8 * E * math.pi * (b ** 4 - a ** 4) / 4)
     assert res.end_deflection == pytest.approx(eb, rel=0.03)
+
+
+def test_the_p2_peer_s_second_and_third_frequencies_of_the_square_beam(p2_modest):
+    # a square section bends alike in both planes (the structured split into tetrahedra breaks the symmetry
+    # slightly: 4e-4 measured); the third is the second bending mode, below Euler-Bernoulli's
+    # (4.694091 / 1.875104)^2 f_EB because shear and rotary inertia soften it (Timoshenko, h / L = 0.1: a few
+    # per cent; measured -4.3 %); torsion (about 45 Hz) lies above
+    f1, f2, f3 = p2_modest.first_frequency, p2_modest.second_frequency, p2_modest.third_frequency
+    assert f1 <= f2 <= f3
+    assert f2 == pytest.approx(f1, rel=1e-3)
+    second_bending = BEAM.euler_bernoulli_frequency() * (4.694091 / 1.875104) ** 2
+    assert 0.93 * second_bending < f3 < second_bending

@@ -45,7 +45,8 @@ class FemResult:
     element: "P1" or "P2"; divisions: hexahedra (nx, ny, nz) before the split;
     tetrahedra, dofs (free + clamped scalar unknowns), free_dofs;
     tip_deflection: -u_y at (L, 0, 0) [m]; tip_deflection_mean: -u_y averaged over the tip face [m];
-    first_frequency [Hz] (None when not asked); twist_energy [J] (:func:`solve_twist` only);
+    first_frequency, second_frequency, third_frequency [Hz] (the three lowest; None when not asked);
+    twist_energy [J] (:func:`solve_twist` only);
     seconds: per stage (mesh, assembly, factor, static_solve, eigen_solve) and the totals
     ``static`` (mesh + assembly + factor + static_solve) and ``modal`` (mesh + assembly + factor + eigen_solve).
     """
@@ -58,6 +59,8 @@ class FemResult:
     tip_deflection: float | None = None
     tip_deflection_mean: float | None = None
     first_frequency: float | None = None
+    second_frequency: float | None = None
+    third_frequency: float | None = None
     twist_energy: float | None = None
     seconds: dict = field(default_factory=dict)
 
@@ -160,7 +163,8 @@ def solve_cantilever(beam: Cantilever, element: str = "P2", divisions=(20, 2, 2)
         res.tip_deflection_mean = _tip_face_mean(skfem, mesh, vec, u, beam)
     if modal:
         t0 = time.perf_counter()
-        res.first_frequency = first_frequency(Kf, M[free][:, free].tocsc(), lu)
+        res.first_frequency, res.second_frequency, res.third_frequency = frequencies(Kf, M[free][:, free].tocsc(),
+                                                                                    lu, 3)
         sec["eigen_solve"] = time.perf_counter() - t0
     common = sec["mesh"] + sec["assembly"] + sec["factor"]
     if static:

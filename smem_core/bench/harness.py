@@ -274,7 +274,8 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
                 values = {"twist_energy": best.twist_energy}
             else:
                 values = {"tip_deflection": best.tip_deflection, "tip_deflection_mean": best.tip_deflection_mean,
-                          "first_frequency": best.first_frequency}
+                          "first_frequency": best.first_frequency, "second_frequency": best.second_frequency,
+                          "third_frequency": best.third_frequency}
             row.update({
                 "seconds": secs,
                 "memory": {"peak_mib": mem.peak_mib, "increase_mib": mem.increase_mib},
@@ -300,7 +301,7 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
             reference.peer_values[key] = val
     if isinstance(reference, CantileverReference):
         p2 = extrap.get("FEM P2", {})
-        for key in ("tip_deflection", "first_frequency", "twist_energy"):
+        for key in ("tip_deflection", *FREQUENCIES, "twist_energy"):
             val = p2.get(key, {}).get("value")
             if val is None:  # no extrapolation: the finest P2 answer
                 finest = [r for r in rows if r["series"] == "FEM P2" and key in r["values"]]

@@ -187,7 +187,8 @@ class CantileverReference(Reference):
     ``"timoshenko"``, ``"euler_bernoulli"`` or ``"peer"`` (the in-run FEM P2 extrapolation,
     set by the harness; the default for other beams). With ``twist_angle`` [rad], ``twist_energy``
     is referenced too: ``"saint_venant"`` (free-warping torsion, the default), ``"peer"`` (the in-run
-    FEM P2 extrapolation of the warping-restrained twist) or a number.
+    FEM P2 extrapolation of the warping-restrained twist) or a number. ``second_frequency`` and
+    ``third_frequency`` are referenced when the config names them: ``"peer"`` or a number.
     """
 
     type = "cantilever"
@@ -233,6 +234,15 @@ class CantileverReference(Reference):
         beam = self.beam(scene)
         out = {"tip_deflection": self._pick("tip_deflection", beam),
                "first_frequency": self._pick("first_frequency", beam)}
+        for key in ("second_frequency", "third_frequency"):
+            if key in self.config:
+                choice = self.config[key]
+                if isinstance(choice, (int, float)) and not isinstance(choice, bool):
+                    out[key] = float(choice)
+                elif choice == "peer":
+                    out[key] = self.peer_values.get(key)
+                else:
+                    raise SmemError(f"reference {key}: unknown choice {choice!r}; use a number or peer")
         if "twist_angle" in self.config:
             choice = self.setting("twist_energy")
             if isinstance(choice, (int, float)):
