@@ -90,11 +90,6 @@ def factor(Kf):
     return spla.splu(Kf, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
 
-def first_frequency(Kf, Mf, lu) -> float:
-    """Lowest eigenfrequency [Hz] of (Kf, Mf) by shift-invert Lanczos about 0 on the factor ``lu`` of Kf."""
-    return frequencies(Kf, Mf, lu, 1)[0]
-
-
 def frequencies(Kf, Mf, lu, count: int) -> list[float]:
     """The ``count`` lowest eigenfrequencies [Hz] of (Kf, Mf), ascending, by shift-invert Lanczos about 0 on the
     factor ``lu`` of Kf."""

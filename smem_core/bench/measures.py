@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import SmemError
 from . import references
+from .mechanics import FREQUENCIES
 
 LEVELS = ("quadrature", "kinematics", "mechanics")
 
@@ -67,9 +68,6 @@ def _mechanics(name):
 
     return compute
 
-
-#: the modal measures, lowest first (the curved FEM peer gives all three)
-FREQUENCIES = ("first_frequency", "second_frequency", "third_frequency")
 
 MEASURES: dict[str, Measure] = {
     m.name: m
@@ -234,15 +232,9 @@ class CantileverReference(Reference):
         beam = self.beam(scene)
         out = {"tip_deflection": self._pick("tip_deflection", beam),
                "first_frequency": self._pick("first_frequency", beam)}
-        for key in ("second_frequency", "third_frequency"):
+        for key in FREQUENCIES[1:]:
             if key in self.config:
-                choice = self.config[key]
-                if isinstance(choice, (int, float)) and not isinstance(choice, bool):
-                    out[key] = float(choice)
-                elif choice == "peer":
-                    out[key] = self.peer_values.get(key)
-                else:
-                    raise SmemError(f"reference {key}: unknown choice {choice!r}; use a number or peer")
+                out[key] = number_or_peer(key, self.config[key], self.peer_values)
         if "twist_angle" in self.config:
             choice = self.setting("twist_energy")
             if isinstance(choice, (int, float)):
@@ -311,6 +303,15 @@ def _gradient_difference(a, ga, b, gb) -> float:
     return best
 
 
+def number_or_peer(key: str, choice: Any, peer_values: dict) -> float | None:
+    """A reference value chosen as a number or ``"peer"`` (the in-run FEM peer's, None until it has run)."""
+    if isinstance(choice, (int, float)) and not isinstance(choice, bool):
+        return float(choice)
+    if choice == "peer":
+        return peer_values.get(key)
+    raise SmemError(f"reference {key}: unknown choice {choice!r}; use a number or peer")
+
+
 class PeerReference(Reference):
     """The in-run FEM peer's answers (set by the harness): for curved solids with no closed form.
 
@@ -326,15 +327,7 @@ class PeerReference(Reference):
         self.peer_values: dict = {}
 
     def values(self, scene):
-        out = {}
-        for key, choice in self.config.items():
-            if isinstance(choice, (int, float)):
-                out[key] = float(choice)
-            elif choice == "peer":
-                out[key] = self.peer_values.get(key)
-            else:
-                raise SmemError(f"reference {key}: unknown choice {choice!r}; use a number or peer")
-        return out
+        return {key: number_or_peer(key, choice, self.peer_values) for key, choice in self.config.items()}
 
 
 class ClosedFormReference(Reference):

@@ -14,12 +14,10 @@ units, materials, loads and conditions of the scene apply), timed as
   (the surface samples of the flat parts free of the pin farthest from it, and of those in their plane),
   solved like ``tip_deflection``; for any cantilever whatever its section or the curve of its axis (the
   curved-model study's measure, and the curved FEM peer's).
-- ``first_frequency`` [Hz]: the lowest root of ``det(K - omega^2 M) = 0`` on the
-  free DOFs at the rest state (shift-invert Lanczos, ``eigsh`` about 0, on a
-  dense Cholesky or sparse LU factor of K; timed ``eigen_solve``). The error
-  term's mass is part of M.
-- ``second_frequency``, ``third_frequency`` [Hz]: the next two roots, from one shift-invert Lanczos solve for
-  the three lowest (``eigsh`` with k = 3; timed ``modes_solve``); a cantilever's bending pair is two of them.
+- ``first_frequency``, ``second_frequency``, ``third_frequency`` [Hz]: the three lowest roots of
+  ``det(K - omega^2 M) = 0`` on the free DOFs at the rest state, from one shift-invert Lanczos solve
+  (``eigsh`` about 0 with k = 3, on a dense Cholesky or sparse LU factor of K; timed ``eigen_solve``) shared
+  by the three measures. The error term's mass is part of M; a cantilever's bending pair is two of them.
 - ``twist_energy`` [J]: the potential energy after the scene's static solve
   (a prescribed end rotation, no loads), to compare with Saint-Venant
   torsion; None for a scene whose integrator is not static.
@@ -41,6 +39,9 @@ import scipy.sparse.linalg as spla
 from ..dynamics.time_loop import run_steps
 from ..errors import SmemError
 from .references import Cantilever
+
+#: the modal measures, lowest first (one eigen solve gives all three)
+FREQUENCIES = ("first_frequency", "second_frequency", "third_frequency")
 
 
 class Mechanics:
@@ -109,12 +110,10 @@ class Mechanics:
         elif name == "end_deflection":
             q = self._static_state()
             out = {"end_deflection": self._end_deflection(q)}
-        elif name == "first_frequency":
-            out = {"first_frequency": self._first_frequency()}
-        elif name in ("second_frequency", "third_frequency"):
-            f = self._modes()
-            out = {"second_frequency": f[1], "third_frequency": f[2]}
-            self._values["second_frequency"] = self._values["third_frequency"] = out
+        elif name in FREQUENCIES:
+            out = dict(zip(FREQUENCIES, self._frequencies(len(FREQUENCIES))))
+            for key in FREQUENCIES:  # one solve for the three measures
+                self._values[key] = out
         elif name == "twist_energy":
             if self.integrator is None or not self.integrator.static:
                 out = {"twist_energy": None}
@@ -171,13 +170,7 @@ class Mechanics:
         u = (kin.sample_basis() @ (q / self.unit - q0))[on] * self.unit
         return float((a @ (u @ down)) / a.sum())
 
-    def _first_frequency(self) -> float:
-        return self._frequencies(1, "eigen_solve", "first_frequency")[0]
-
-    def _modes(self) -> list[float]:
-        return self._frequencies(3, "modes_solve", "second_frequency")
-
-    def _frequencies(self, count: int, timer: str, name: str) -> list[float]:
+    def _frequencies(self, count: int) -> list[float]:
         """The ``count`` lowest eigenfrequencies [Hz], ascending (shift-invert Lanczos about 0)."""
         sysm = self.system
         q0 = sysm.q0.reshape(-1)
@@ -192,10 +185,10 @@ class Mechanics:
             else:
                 lam = spla.eigsh(sp.csc_matrix(K), k=count, M=sp.csc_matrix(M), sigma=0.0, which="LM",
                                  return_eigenvectors=False)
-        self.measure_seconds[timer] = time.perf_counter() - t0
+        self.measure_seconds["eigen_solve"] = time.perf_counter() - t0
         lam = np.sort(lam)
         if lam[0] <= 0:
-            raise SmemError(f"{name}: the stiffness has a non-positive eigenvalue ({lam[0]:.3g}); the model is "
+            raise SmemError(f"first_frequency: the stiffness has a non-positive eigenvalue ({lam[0]:.3g}); the model is "
                             "not held (check the boundary conditions)")
         return [math.sqrt(float(v)) / (2.0 * math.pi) for v in lam]
 
