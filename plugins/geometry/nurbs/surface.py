@@ -544,7 +544,7 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         stuck = ~ok & ~tiny & degenerate
         if np.any(stuck):
             u_deg = np.linalg.norm(Su[stuck], axis=1) < np.linalg.norm(Sv[stuck], axis=1)
-            newx[stuck], ok[stuck] = _escape(surf, xa[stuck], Xa[stuck], u_deg, f[stuck] - noise[stuck], fval)
+            newx[stuck], ok[stuck] = _escape(surf, xa[stuck], Xa[stuck], u_deg, f[stuck] - noise[stuck])
         moved = np.abs(box.diff(newx, xa)) / box.width
         x[active[~tiny]] = newx[~tiny]
         done = tiny | ~ok | (moved.max(axis=1) <= 1e-13)
@@ -552,7 +552,7 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
     return x
 
 
-def _escape(surf: NurbsSurface, x: np.ndarray, X: np.ndarray, u_degenerate: np.ndarray, f: np.ndarray, fval):
+def _escape(surf: NurbsSurface, x: np.ndarray, X: np.ndarray, u_degenerate: np.ndarray, f: np.ndarray):
     """Leave a degenerate point (e.g. a pole, where one tangent vanishes and Newton stalls).
 
     Candidates: the other parameter moved towards the domain centre by
@@ -569,16 +569,22 @@ def _escape(surf: NurbsSurface, x: np.ndarray, X: np.ndarray, u_degenerate: np.n
     sweep = np.linspace(0.0, 1.0, 17)
     best_f, best_x = f.copy(), x.copy()
     for t in (1e-2, 1e-4, 1e-6, 1e-8):
-        cand = np.repeat(x[:, None, :], sweep.size, axis=1)  # (m, 17, 2)
         oth = x[rows, oth_axis] + t * (centre[oth_axis] - x[rows, oth_axis])
-        cand[rows, :, oth_axis] = oth[:, None]
-        lo, hi = dom[deg_axis, 0], dom[deg_axis, 1]
-        cand[rows, :, deg_axis] = lo[:, None] + (hi - lo)[:, None] * sweep[None, :]
-        fc = fval(cand.reshape(-1, 2), np.repeat(X, sweep.size, axis=0)).reshape(m, -1)
+        # the candidates depend on the point only through (degenerate axis, other parameter): the many
+        # points held at one pole share them, so the surface is evaluated once per distinct pair
+        key, inverse = np.unique(np.stack([deg_axis, oth], 1), axis=0, return_inverse=True)
+        ax = key[:, 0].astype(np.int64)
+        cand = np.empty((key.shape[0], sweep.size, 2))  # (distinct, 17, 2)
+        cand[np.arange(key.shape[0]), :, 1 - ax] = key[:, 1:]
+        cand[np.arange(key.shape[0]), :, ax] = dom[ax, 0][:, None] + (dom[ax, 1] - dom[ax, 0])[:, None] * sweep
+        pts = surf.evaluate(cand[..., 0], cand[..., 1]).reshape(key.shape[0], sweep.size, 3)
+        inverse = inverse.reshape(-1)
+        r = pts[inverse].reshape(-1, 3) - np.repeat(X, sweep.size, axis=0)
+        fc = np.einsum("ij,ij->i", r, r).reshape(m, -1)
         k = np.argmin(fc, axis=1)
         better = fc[rows, k] < best_f
         best_f[better] = fc[rows, k][better]
-        best_x[better] = cand[rows, k][better]
+        best_x[better] = cand[inverse[better], k[better]]
     return best_x, best_f < f
 
 
