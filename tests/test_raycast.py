@@ -177,7 +177,7 @@ def test_nearest_per_part_and_closest_match_brute_force():
     rc = RayCaster(v, f, parts)
     dist, cp = brute_closest(v, f, p)
     radius = 0.15
-    near = rc.nearest_per_part(p, radius, room=1)  # room 1: points near several parts are redone
+    near = rc.nearest_per_part(p, radius)
     rows = []
     for k in range(len(p)):
         for q in range(4):

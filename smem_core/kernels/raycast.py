@@ -297,64 +297,6 @@ def _k_first_hit(nodes: _F2, tris: _F2, tri_part: _I1, origins: _F2, dirs: _F2, 
 
 
 @ti.kernel
-def _k_near_parts(nodes: _F2, tris: _F2, tri_part: _I1, points: _F2, pts: _I1, offs: _I1, r2: f64,
-                  out_part: _I1, out_d2: _F1, out_j: _I1, out_c: _F2, out_b: _F2, found: _I1):
-    """For pts[i]: per part within sqrt(r2), the closest triangle, stored in out_[offs[i]:offs[i+1]].
-
-    found[i] = distinct parts seen, or room + 1 when they did not fit (redo with more room)."""
-    for i in range(pts.shape[0]):
-        pi = pts[i]
-        p = _vec(points, pi, 0)
-        base = offs[i]
-        room = offs[i + 1] - base
-        n = 0
-        over = 0
-        stack = ti.Vector.zero(i32, _STACK)
-        sp = 0
-        if _point_box2(nodes, 0, p) <= r2:
-            sp = 1
-        while sp > 0:
-            sp -= 1
-            k = stack[sp]
-            b = ti.cast(nodes[k, 7], i32)
-            a = ti.cast(nodes[k, 6], i32)
-            if b < 0:
-                for j in range(a, a - b):
-                    c, bc = _closest_on_tri(tris, j, p)
-                    e = p - c
-                    d2 = e.dot(e)
-                    if d2 <= r2:
-                        pj = tri_part[j]
-                        slot = -1
-                        for s in range(n):
-                            if out_part[base + s] == pj:
-                                slot = s
-                        if slot < 0:
-                            if n < room:
-                                slot = n
-                                n += 1
-                                out_d2[base + slot] = ti.math.inf
-                                out_part[base + slot] = pj
-                            else:
-                                over = 1
-                        if slot >= 0:
-                            if d2 < out_d2[base + slot]:
-                                out_d2[base + slot] = d2
-                                out_j[base + slot] = j
-                                for q in ti.static(range(3)):
-                                    out_c[base + slot, q] = c[q]
-                                    out_b[base + slot, q] = bc[q]
-            else:
-                if _point_box2(nodes, a, p) <= r2:
-                    stack[sp] = a
-                    sp += 1
-                if _point_box2(nodes, b, p) <= r2:
-                    stack[sp] = b
-                    sp += 1
-        found[i] = ti.select(over == 1, room + 1, n)
-
-
-@ti.kernel
 def _k_closest(nodes: _F2, tris: _F2, points: _F2, roots: _I1,
                out_d2: _F1, out_j: _I1, out_c: _F2, out_b: _F2):
     """Closest point to points[i] among the triangles below node roots[i] (-1: none)."""
@@ -465,12 +407,6 @@ class NearParts:
 
 
 # ---------------------------------------------------------------- the caster
-
-
-def _valid(offs: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Mask of the first n[i] slots of each segment offs[i]:offs[i+1] of a flat buffer."""
-    rooms = np.diff(offs)
-    return np.arange(int(offs[-1])) - np.repeat(offs[:-1], rooms) < np.repeat(n, rooms)
 
 
 def _rows(a, name, width=3) -> np.ndarray:
@@ -630,52 +566,48 @@ class RayCaster:
 
     # -------------------------------------------------------------- points
 
-    def nearest_per_part(self, points: np.ndarray, radius: float, room: int = 8) -> NearParts:
+    def nearest_per_part(self, points: np.ndarray, radius: float) -> NearParts:
         """Every part with a triangle within ``radius`` of each point, with the exact closest point.
 
-        points: (k, 3); radius [length]. ``room``: parts stored per point on the
-        first pass (points with more are redone with more room).
+        points: (k, 3); radius [length]. The parts whose subtree box lies within ``radius`` of a point
+        are its candidates; each (point, candidate) pair gets one pruned closest-point search in that
+        part's subtree (as :meth:`closest`), so the cost does not grow with the triangles in reach.
         """
         p = _rows(points, "points")
         k = len(p)
         if self._empty or k == 0:
             z = np.zeros(0, np.int64)
             return NearParts(z, z.astype(np.int32), np.zeros(0), z, np.zeros((0, 3)), np.zeros((0, 3)))
-        ensure_taichi()
         r2 = float(radius) ** 2
-        ids = np.arange(k, dtype=np.int32)
-        rooms = np.full(k, max(int(room), 1), np.int64)
-        cols: list[list[np.ndarray]] = [[] for _ in range(6)]
-        while len(ids):
-            *res, found, offs = self._near(p, ids, rooms, r2)
-            done = found <= rooms
-            n_ok = np.where(done, found, 0)
-            sel = _valid(offs, n_ok)
-            for col, x in zip(cols, res):
-                col.append(x[sel])
-            cols[5].append(np.repeat(ids, n_ok))
-            ids = ids[~done]
-            rooms = 4 * rooms[~done]
-        part, d2, j, c, b, pt = (np.concatenate(col) for col in cols)
-        srt = np.lexsort((part, pt))
-        return NearParts(point=pt[srt].astype(np.int64), part=part[srt], distance=np.sqrt(d2[srt]),
-                         triangle=self._leaf_tri[j[srt]], closest=c[srt], barycentric=b[srt])
+        with_tris = np.flatnonzero(self._roots >= 0)
+        lo, hi = self._nodes[self._roots[with_tris], 0:3], self._nodes[self._roots[with_tris], 3:6]
+        chunk = max(1, (1 << 22) // max(len(with_tris), 1))  # bounds the (chunk, parts, 3) box gaps
+        pts, parts = [], []
+        for c0 in range(0, k, chunk):
+            x = p[c0:c0 + chunk, None, :]
+            gap = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+            i, j = np.nonzero(np.einsum("kpi,kpi->kp", gap, gap) <= r2)  # row-major: sorted by (point, part)
+            pts.append(i + c0)
+            parts.append(with_tris[j])
+        pt, part = np.concatenate(pts), np.concatenate(parts)
+        d2, j, c, b = self._closest_below(p[pt], self._roots[part])
+        keep = d2 <= r2
+        return NearParts(point=pt[keep].astype(np.int64), part=part[keep].astype(np.int32),
+                         distance=np.sqrt(d2[keep]), triangle=self._leaf_tri[j[keep]], closest=c[keep],
+                         barycentric=b[keep])
 
-    def _near(self, p, ids, rooms, r2):
-        offs = np.concatenate([[0], np.cumsum(rooms)])
-        if offs[-1] >= 2**31:
-            raise ValueError("too many points for one launch: query fewer points at a time")
-        offs = offs.astype(np.int32)
-        n = int(offs[-1])
-        out_part = np.empty(n, np.int32)
-        out_d2 = np.empty(n)
-        out_j = np.empty(n, np.int32)
-        out_c = np.empty((n, 3))
-        out_b = np.empty((n, 3))
-        found = np.empty(len(ids), np.int32)
-        _k_near_parts(self._nodes, self._tris, self._tri_part, p, np.ascontiguousarray(ids, np.int32), offs, r2,
-                      out_part, out_d2, out_j, out_c, out_b, found)
-        return out_part, out_d2, out_j, out_c, out_b, found.astype(np.int64), offs
+    def _closest_below(self, p: np.ndarray, roots: np.ndarray):
+        """Squared distance (k,), leaf position (k,) int32, closest point (k, 3) and barycentrics (k, 3) of
+        each point among the triangles below node ``roots`` (k,) (-1: none)."""
+        ensure_taichi()
+        k = len(p)
+        d2 = np.empty(k)
+        j = np.empty(k, np.int32)
+        c = np.empty((k, 3))
+        b = np.empty((k, 3))
+        if k:
+            _k_closest(self._nodes, self._tris, p, np.ascontiguousarray(roots, dtype=np.int32), d2, j, c, b)
+        return d2, j, c, b
 
     def closest(self, points: np.ndarray, parts: np.ndarray | None = None):
         """Closest point on one given part per point (``parts=None``: on any part).
@@ -695,11 +627,6 @@ class RayCaster:
             roots = np.ascontiguousarray(self._roots[pa] if k else np.zeros(0, np.int32), dtype=np.int32)
         if k == 0 or self._empty:
             return np.full(k, _INF), np.full(k, -1, np.int64), np.zeros((k, 3)), np.zeros((k, 3))
-        ensure_taichi()
-        d2 = np.empty(k)
-        j = np.empty(k, np.int32)
-        c = np.empty((k, 3))
-        b = np.empty((k, 3))
-        _k_closest(self._nodes, self._tris, p, roots, d2, j, c, b)
+        d2, j, c, b = self._closest_below(p, roots)
         tri = np.where(j >= 0, self._leaf_tri[np.maximum(j, 0)], -1).astype(np.int64)
         return np.sqrt(d2), tri, c, b

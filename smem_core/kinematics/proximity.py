@@ -168,11 +168,11 @@ def near_parts(rest: RestGeometry, X: np.ndarray, radius: float):
     (:class:`~smem_core.kernels.raycast.NearParts`).
 
     Models with at most :data:`FEW_PARTS` parts query each part's closest point (a pruned
-    nearest search, whose cost does not grow with the radius); others use the
-    caster's radius search.
+    nearest search, whose cost does not grow with the radius); others query it only for the
+    parts whose bounding box is within ``radius`` (:meth:`~smem_core.kernels.raycast.RayCaster.nearest_per_part`).
     """
     if rest.n_parts > FEW_PARTS:
-        return rest.caster.nearest_per_part(X, radius, room=16)
+        return rest.caster.nearest_per_part(X, radius)
     from ..kernels.raycast import NearParts
 
     cols = []
