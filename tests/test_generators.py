@@ -170,6 +170,30 @@ def test_closest_points_on_sphere_along_exact_normal():
     assert np.allclose(p.evaluate(uv[:, 0], uv[:, 1]), Y, atol=1e-14)
 
 
+def test_closest_points_on_a_polar_sector_reach_the_pole_or_the_exact_foot():
+    # the sector u in [0, 1/6] (polar angle up to theta_0 from the pole), v in [0, 1/6] (azimuth 0..60 deg).
+    # On each meridian of azimuth phi, |X - S|^2 = const - 2 R (sin(theta) a + cos(theta) z) with
+    # a = (X - C)_h . (cos phi, sin phi) and z = (X - C)_z: where a <= 0 on every meridian of the sector
+    # (X's azimuth in [150, 270] deg) and z > 0, the pole is the closest point (many points held there
+    # share one degenerate point). Points above the sector inside it have the foot C + R n.
+    sector = gen.sphere(R, C).parts[0].split(6, 6)[0]
+    rng = np.random.default_rng(6)
+    m = 200
+    psi = np.radians(rng.uniform(152.0, 268.0, m))
+    rho, z = rng.uniform(0.01 * R, R, m), rng.uniform(0.2 * R, 2.0 * R, m)
+    behind = C + np.stack([rho * np.cos(psi), rho * np.sin(psi), z], 1)
+    theta_0 = np.arccos((sector.evaluate(1 / 6, 1 / 12)[0] - C)[2] / R)
+    theta, phi = rng.uniform(0.05, 0.95, m) * theta_0, np.radians(rng.uniform(3.0, 57.0, m))
+    n = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], 1)
+    above = C + R * (1.0 + rng.uniform(0.05, 0.5, m))[:, None] * n
+    X = np.concatenate([behind, above])
+    expect = np.concatenate([np.repeat([C + [0.0, 0.0, R]], m, axis=0), C + R * n])
+    at_pole = np.stack([np.zeros(2 * m), rng.uniform(0.0, 1 / 6, 2 * m)], 1)  # seeds on the pole
+    for seeds in (None, at_pole):
+        Y, _ = sector.closest_points(X, seeds=seeds)
+        assert np.allclose(Y, expect, rtol=0, atol=1e-10 * R)
+
+
 def test_closest_points_on_torus_along_exact_normal():
     # tube centre q(t) = c + R (cos t, sin t, 0); X = q + (a + d) n with -a < d has the foot q + a n
     rng = np.random.default_rng(4)
