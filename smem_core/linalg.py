@@ -35,6 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import SmemError
+from .timing import stage
 
 #: systems with at most this many unknowns are factored densely
 DENSE_LIMIT = 6000
@@ -78,6 +79,7 @@ class Factorization:
     kind: str  #: "dense_cholesky", "dense_lu", "cholmod", "splu"
     _solve: object = field(repr=False, default=None)
 
+    @stage("solve")
     def solve(self, b: np.ndarray) -> np.ndarray:
         b = np.asarray(b, dtype=float)
         if b.shape[0] != self.n:
@@ -92,6 +94,7 @@ def _dense(A) -> np.ndarray:
     return A.toarray() if sp.issparse(A) else np.asarray(A, dtype=float)
 
 
+@stage("factorisation")
 def factorize(A, *, spd: bool | str = True, method: str = "auto", what: str = "the system matrix") -> Factorization:
     """Factor the square matrix A (dense array or scipy sparse).
 
@@ -227,6 +230,7 @@ class CachedSolver:
         self._factor: Factorization | None = None
 
     @staticmethod
+    @stage("factorisation")
     def _fingerprint(A) -> tuple:
         if sp.issparse(A):
             A = sp.csr_matrix(A)
@@ -234,6 +238,7 @@ class CachedSolver:
         return ("dense", A.shape, np.array(A, dtype=float, copy=True))
 
     @staticmethod
+    @stage("factorisation")
     def _same(key: tuple | None, A) -> bool:
         if key is None:
             return False
@@ -342,6 +347,7 @@ class LaggedSolver:
         self.factorizations += 1
         return self.factor
 
+    @stage("solve")
     def solve(self, apply, b: np.ndarray, assemble) -> np.ndarray:
         b = np.asarray(b, dtype=float)
         n = b.shape[0]

@@ -42,6 +42,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from .errors import SmemError
+from .timing import stage
 
 MANIFEST = "run.json"
 LOCK = ".smem-run.lock"
@@ -539,6 +540,7 @@ class RunFolder:
                 files.append(rel)
         return target
 
+    @stage("checkpoint")
     def frame_done(self, frame: int, time: float, state: dict[str, Any]) -> None:
         """Record ``frame`` (simulated ``time`` [s]) as complete: write its checkpoint
         ``state`` (a dict of arrays, e.g. ``q`` (N, 3), ``v`` (N, 3), ``t``, ``step``), then

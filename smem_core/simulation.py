@@ -58,6 +58,7 @@ from .dynamics.system import BodySetup, MechanicalSystem
 from .dynamics.time_loop import Step, run_steps
 from .errors import SmemError
 from .linalg import blas_threads
+from .timing import stage
 from . import cache as _cache
 from .cache import cache_dir  # noqa: F401  (the cache folder, also reached from here)
 from .monitor import RunMonitor, Trip
@@ -155,6 +156,7 @@ class Preprocessed:
     bodies: list = field(default_factory=list)
 
 
+@stage("preprocess", context="setup")
 def preprocess(scene, *, cache: bool = True, log: Callable[[str], None] | None = None) -> Preprocessed:
     """The scene's :class:`Discretisation` (model units), from the cache when it holds a verified entry.
 
@@ -247,6 +249,7 @@ def _warn(log, message: str) -> None:
         warnings.warn(message, stacklevel=3)
 
 
+@stage("system_build", context="setup")
 def build_system(scene, disc: Discretisation | None = None, *, cache: bool = True,
                  log: Callable[[str], None] | None = None) -> tuple[MechanicalSystem, Preprocessed | None]:
     """The scene's :class:`MechanicalSystem` (preprocessing through :func:`preprocess` unless ``disc``
@@ -420,7 +423,8 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
             if system.terms else []
         for w in writers:
             w.point_forces = forces
-            w.write_frame(k, st.t, qm)
+            with stage(f"writer:{w.type}"):
+                w.write_frame(k, st.t, qm)
         extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
         run.frame_done(k, st.t, {"q": qm, "v": vm, "origin": origin, **st.arrays(), **extra,
                                  **system.terms.lagged_arrays()})
@@ -477,7 +481,8 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
             res = int(sc.get("tessellation.resolution"))
             scene_model = model.in_scene_coordinates()  # the writers' model and frames: origin added back
             for w in sc.stages("output"):
-                w.open(run, scene_model, res, scene=sc)
+                with stage(f"writer:{w.type}"):
+                    w.open(run, scene_model, res, scene=sc)
                 writers.append(w)
             limits = sc.get("monitor") or {}
             monitor = RunMonitor(system, integrator.initial_state(system), integrator.static, limits)
@@ -581,4 +586,5 @@ def _summary(sc, system, integrator, steps, spf, frame, pre, t_system, step_time
 def _close(writers) -> None:
     for w in writers:
         if hasattr(w, "run"):
-            w.close()
+            with stage(f"writer:{w.type}"):
+                w.close()

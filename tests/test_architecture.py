@@ -23,7 +23,7 @@ PACKAGES = {"smem_core": ROOT / "smem_core", "smem_plugins": ROOT / "plugins", "
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("smem_core", "smem_core.errors", "smem_core.params", "smem_core.runtime", "smem_core.hookspecs",
               "smem_core.geometry", "smem_core.refinement", "smem_core.formulations", "smem_core.linalg",
-              "smem_core.output")),
+              "smem_core.output", "smem_core.timing")),
     ("kernels", ("smem_core.kernels",)),
     ("kinematics", ("smem_core.kinematics",)),
     ("energies", ("smem_core.energies",)),
@@ -45,12 +45,6 @@ PLUGIN_CEILING = "stages"
 KNOWN_PLUGIN_IMPORTS: dict[tuple[str, str], str] = {
     ("smem_core.simulation", "smem_plugins"):
         "source_digest hashes the built-in plugins' sources into the preprocessing cache key",
-    ("smem_core.bench.profile", "smem_plugins.integrators"):
-        "the profiler monkeypatches the built-in integrators' methods to time them",
-    ("smem_core.bench.profile", "smem_plugins.writers"):
-        "the profiler monkeypatches the built-in writers' methods to time them",
-    ("smem_core.bench.profile", "smem_plugins.weighting"):
-        "the profiler wraps the built-in weighting schemes' normalisation to time closed form against QP",
 }
 
 #: (importer, imported): imports from a lower layer into a higher one today, and why

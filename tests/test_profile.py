@@ -37,32 +37,34 @@ def _cache_and_threads(tmp_path_factory):
             os.environ[var] = value
 
 
-def test_exclusive_times_of_nested_calls_add_up_to_the_outer_call():
-    p = prof.Profiler()
-    inner = p.wrap("inner", lambda: sum(range(2000)))
+def test_the_step_recorder_keeps_each_steps_time_and_its_stages_so_far():
+    from smem_core.timing import recording, stage
 
-    def outer_body():
+    inner = stage("inner")(lambda: sum(range(2000)))
+
+    @stage("outer", context="step")
+    def outer():
         inner()
         inner()
         return sum(range(5000))
 
-    outer = p.wrap("outer", outer_body, context="step")
-    for _ in range(3):
-        outer()
-    tab = p.table("step")
+    rec = prof.StepRecorder()
+    with recording(rec):
+        for _ in range(3):
+            outer()
+        inner()  # between the steps: a frame's work
+    tab = rec.table("step")
     assert tab["outer"]["calls"] == 3 and tab["inner"]["calls"] == 6
-    assert tab["outer"]["seconds"] + tab["inner"]["seconds"] == pytest.approx(sum(p.step_totals), rel=1e-9)
-    assert tab["outer"]["inclusive_seconds"] == pytest.approx(sum(p.step_totals), rel=1e-9)
-    assert len(p.step_totals) == 3
-    assert p.table("frame") == {}
+    assert tab["outer"]["seconds"] + tab["inner"]["seconds"] == pytest.approx(sum(rec.step_totals), rel=1e-9)
+    assert tab["outer"]["inclusive_seconds"] == pytest.approx(sum(rec.step_totals), rel=1e-9)
+    assert len(rec.step_totals) == len(rec.step_snapshots) == 3
+    assert sum(rec.step_snapshots[-1].values()) == pytest.approx(sum(rec.step_totals), rel=1e-9)
+    assert rec.table("frame")["inner"]["calls"] == 1
 
 
 def test_the_stages_of_a_profiled_run_sum_to_no_more_than_the_measured_step_time():
-    from smem_core import linalg
-    from smem_core.dynamics.energies import ElasticTerm
-    from smem_core.kernels import materials
+    from smem_core import timing
 
-    originals = (linalg.factorize, ElasticTerm.evaluate, ElasticTerm.deformation_gradients, materials.evaluate)
     rec = prof.profile_scene(block(), steps=3)
     measured = rec["step_measured_s"]["total"]
     assert rec["steps"] == 3 and rec["frames"] == 4
@@ -75,9 +77,8 @@ def test_the_stages_of_a_profiled_run_sum_to_no_more_than_the_measured_step_time
     assert stages["material"]["calls_per_step"] >= 1  # at least one kernel launch a step (psi, P, dP/dF)
     assert set(rec["per_frame"]) >= {"writer:vtu", "checkpoint"}
     assert rec["per_frame"]["writer:vtu"]["calls"] >= 4  # open, a frame each, close
-    # the timers are gone afterwards
-    assert (linalg.factorize, ElasticTerm.evaluate, ElasticTerm.deformation_gradients,
-            materials.evaluate) == originals
+    assert set(rec["setup_s"]) == {"preprocess", "system_build"}
+    assert timing.active() is None  # the recorder is gone afterwards
 
 
 def test_the_skip_report_shows_the_cache_serving_the_second_preprocessing_and_the_kept_factorisations():

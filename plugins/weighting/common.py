@@ -21,6 +21,7 @@ from smem_core.kinematics.weights import (
 )
 from smem_core.params import Param
 from smem_core.stages.weighting import WeightField, WeightingScheme
+from smem_core.timing import stage
 
 _LEN = "model length"
 
@@ -287,7 +288,8 @@ class RaycastWeightField(WeightField):
         sub = prox.subset(sel) if not np.all(sel) else prox
         th, gth = self.theta(sub, cutoff)
         pos = th > 0
-        w, gw, S = self.normalise(n_points, sub.point[pos], th[pos], gth[pos] if gradients else None)
+        with stage("weights_normalisation"):
+            w, gw, S = self.normalise(n_points, sub.point[pos], th[pos], gth[pos] if gradients else None)
         return blend(n_points, self.rest.n_parts, sub.point[pos], sub.part[pos], w, gw,
                      lambda idx: nearest_parts(self.rest, points[idx]),
                      threshold=self.threshold, cutoff=a,

@@ -8,13 +8,13 @@ For every scene (default: ``scenes/*.json``):
 
 1. **Stage profile.** The scene runs through :func:`smem_core.simulation.simulate`
    (a warm-up run of one step first, so taichi's kernels are compiled) for
-   ``steps`` steps with a frame every step, with timers around the system's
-   calls, installed by patching the classes and functions for the duration of
-   the run (nothing is edited). Times are *exclusive*: a timed call inside
-   another is subtracted from the outer one, so the stages of a step add up to
-   the step's time; what no timer covers is ``integrator_other`` (the
-   integrator's own array work). Inclusive times (a stage with what it calls) are kept too.
-   Stages inside a step:
+   ``steps`` steps with a frame every step, with a :class:`~smem_core.timing.Recorder`
+   installed for the run: it times the stages the core marks with
+   :func:`smem_core.timing.stage` (the profiler is a client: it patches nothing).
+   Times are *exclusive*: a marked call inside another is subtracted from the
+   outer one, so the stages of a step add up to the step's time; what no mark
+   covers is ``integrator_other`` (the integrator's own array work). Inclusive
+   times (a stage with what it calls) are kept too. Stages inside a step:
 
    - ``kinematics``: deformation gradients ``F = G Pi q`` (and ``dF`` of Hessian products)
    - ``material``: the taichi kernels for psi, P, dP/dF
@@ -46,8 +46,8 @@ For every scene (default: ``scenes/*.json``):
    - ``preprocessing_cache``: the preprocessing with an empty cache folder, then again (served
      from the cache);
    - ``closed_form_weights``: the weights' normalisation with the closed form vs the QP
-     (``raycast_qp``, the same parameters; the normalisation timed by wrapping the schemes'
-     ``normaliser``), the cache disabled;
+     (``raycast_qp``, the same parameters; the normalisation timed by its stage mark
+     ``weights_normalisation``), the cache disabled;
    - ``constant_factorisation`` (linear materials): linearly implicit Euler as shipped (factor
      once) vs the factorisation dropped before every step, vs the stiffness too;
    - ``lagged_factorisation`` (other materials): the lagged solver (CG preconditioned with a kept
@@ -66,7 +66,6 @@ import argparse
 import contextlib
 import copy
 import cProfile
-import functools
 import glob
 import io
 import json
@@ -76,191 +75,50 @@ import sys
 import tempfile
 import time
 import warnings
-from collections import defaultdict
 from pathlib import Path
 from typing import Any, Callable
+
+from ..timing import Recorder, recording, stage
 
 STEP_STAGES = ("kinematics", "material", "gradient_assembly", "coupling", "loads", "inertia", "energy_values",
                "hessian_assembly", "hessian_products", "factorisation", "solve", "constraints", "lifting",
                "integrator_other")
 
 
-# ---------------------------------------------------------------------- exclusive timers
-class Profiler:
-    """Exclusive (self) times and call counts per (context, stage).
-
-    Context: ``"step"`` inside an integrator step, ``"setup"`` inside preprocessing or the system
-    build, else ``"frame"``. :meth:`wrap` returns a timed version of a function.
-    """
+# ---------------------------------------------------------------------- the recorder
+class StepRecorder(Recorder):
+    """A :class:`~smem_core.timing.Recorder` whose marks outside the steps and the setup count as
+    ``"frame"``, and which keeps every step's profiled time and the step context's cumulative
+    exclusive times after each step (per-step stage times by difference)."""
 
     def __init__(self):
-        self.self_time: dict[tuple[str, str], float] = defaultdict(float)
-        self.calls: dict[tuple[str, str], int] = defaultdict(int)
-        self.inclusive: dict[tuple[str, str], float] = defaultdict(float)
+        super().__init__(outside="frame", on_context_end=self._context_ended)
         self.step_totals: list[float] = []
-        #: the step context's cumulative self times after each step (per-step stage times by difference)
         self.step_snapshots: list[dict[str, float]] = []
-        self._stack: list[list] = []
-        self._context: list[str] = []
-        self.enabled = True
 
-    @property
-    def context(self) -> str:
-        return self._context[-1] if self._context else "frame"
-
-    def wrap(self, stage: str | Callable, fn: Callable, *, context: str | None = None) -> Callable:
-        prof = self
-
-        @functools.wraps(fn)
-        def timed(*args, **kwargs):
-            if not prof.enabled:
-                return fn(*args, **kwargs)
-            name = stage(args, prof._stack) if callable(stage) else stage
-            if context is not None:
-                prof._context.append(context)
-            frame = [name, 0.0]
-            prof._stack.append(frame)
-            t0 = time.perf_counter()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                dt = time.perf_counter() - t0
-                prof._stack.pop()
-                ctx = prof.context
-                prof.self_time[(ctx, name)] += dt - frame[1]
-                prof.calls[(ctx, name)] += 1
-                if not any(f[0] == name for f in prof._stack):  # outermost call of this stage
-                    prof.inclusive[(ctx, name)] += dt
-                if prof._stack:
-                    prof._stack[-1][1] += dt
-                if context is not None:
-                    prof._context.pop()
-                    if context == "step":
-                        prof.step_totals.append(dt)
-                        prof.step_snapshots.append({n: t for (c, n), t in prof.self_time.items() if c == "step"})
-
-        return timed
-
-    def table(self, context: str) -> dict[str, dict]:
-        out = {}
-        for (ctx, name), t in self.self_time.items():
-            if ctx == context:
-                out[name] = {"seconds": t, "calls": self.calls[(ctx, name)],
-                             "inclusive_seconds": self.inclusive[(ctx, name)]}
-        return out
+    def _context_ended(self, context: str, seconds: float) -> None:
+        if context == "step":
+            self.step_totals.append(seconds)
+            self.step_snapshots.append({n: t for (c, n), t in self.self_time.items() if c == "step"})
 
 
 def _timer_overhead(n: int = 20000) -> float:
-    """Seconds one wrapped call adds (measured on an empty function)."""
-    p = Profiler()
+    """Seconds one marked call adds while a recorder is installed (measured on an empty function)."""
 
     def f():
         return None
 
-    g = p.wrap("x", f)
+    g = stage("x")(f)
     t0 = time.perf_counter()
     for _ in range(n):
         f()
     base = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(n):
-        g()
-    return max((time.perf_counter() - t0 - base) / n, 0.0)
-
-
-# ---------------------------------------------------------------------- patching
-def _targets():
-    """(owner, attribute, stage, context) of every call the profiler times."""
-    import smem_core.simulation as simulation
-    from smem_core.dynamics.assembly import StencilAssembler
-    from smem_core.dynamics.energies import ElasticTerm, QuadraticTerm
-    from smem_core.dynamics.system import MechanicalSystem
-    from smem_core.linalg import CachedSolver, Factorization, LaggedSolver
-    from smem_core.output import RunFolder
-    from smem_core.stages.writer import Writer
-    from smem_plugins.integrators import INTEGRATORS
-    from smem_plugins.writers import WRITERS
-
-    t = [
-        (ElasticTerm, "deformation_gradients", "kinematics", None),
-        (ElasticTerm, "gradient", "gradient_assembly", None),
-        (ElasticTerm, "stress_to_forces", "gradient_assembly", None),
-        (ElasticTerm, "value", "energy_values", None),
-        (ElasticTerm, "tangents", "hessian_assembly", None),
-        (ElasticTerm, "dense_hessian", "hessian_assembly", None),
-        (ElasticTerm, "sparse_hessian", "hessian_assembly", None),
-        (ElasticTerm, "apply_hessian", "hessian_products", None),
-        (StencilAssembler, "assemble", "hessian_assembly", None),
-        (QuadraticTerm, "value", "coupling", None),
-        (QuadraticTerm, "gradient", "coupling", None),
-        (MechanicalSystem, "potential", "energy_values", None),
-        (MechanicalSystem, "potential_gradient", "gradient_assembly", None),
-        (MechanicalSystem, "external_force", "loads", None),
-        (MechanicalSystem, "mass_apply", "inertia", None),
-        (MechanicalSystem, "stiffness_free", "hessian_assembly", None),
-        (MechanicalSystem, "matrix_free", "hessian_assembly", None),
-        # called by the step itself, apply_full lifts a prescribed motion; inside the solver, it is CG's product
-        (MechanicalSystem, "apply_full",
-         lambda a, st: "lifting" if st and st[-1][0] == "integrator_other" else "hessian_products", None),
-        (MechanicalSystem, "prescribed", "constraints", None),
-        (MechanicalSystem, "energies", "energy_report", None),
-        (Factorization, "solve", "solve", None),
-        (LaggedSolver, "solve", "solve", None),
-        (CachedSolver, "_same", "factorisation", None),
-        (CachedSolver, "_fingerprint", "factorisation", None),
-        (RunFolder, "frame_done", "checkpoint", None),
-        (Writer, "write_frame", lambda a, st: f"writer:{a[0].type}", None),
-        (Writer, "open", lambda a, st: f"writer:{a[0].type}", None),
-        (simulation, "preprocess", "preprocess", "setup"),
-        (simulation, "build_system", "system_build", "setup"),
-    ]
-    for cls in {Writer, *WRITERS}:
-        if "close" in vars(cls):
-            t.append((cls, "close", lambda a, st: f"writer:{a[0].type}", None))
-    for cls in INTEGRATORS:
-        if "step" in vars(cls):
-            t.append((cls, "step", "integrator_other", "step"))
-    return t
-
-
-def _module_functions():
-    """(function, stage): module-level functions, patched wherever a module holds them."""
-    from smem_core.energies.elastic import project_psd
-    from smem_core.kernels.materials import evaluate
-    from smem_core.linalg import factorize
-
-    return [(evaluate, "material"), (factorize, "factorisation"), (project_psd, "hessian_assembly")]
-
-
-@contextlib.contextmanager
-def instrumented(profiler: Profiler):
-    """Install the profiler's timers (see the module docs); everything is restored on exit."""
-    undo: list[tuple[Any, str, Any]] = []
-    try:
-        for owner, attr, stage, ctx in _targets():
-            raw = vars(owner)[attr] if isinstance(owner, type) else getattr(owner, attr)
-            if isinstance(raw, staticmethod):
-                new = staticmethod(profiler.wrap(stage, raw.__func__, context=ctx))
-            elif isinstance(raw, classmethod):
-                new = classmethod(profiler.wrap(stage, raw.__func__, context=ctx))
-            else:
-                new = profiler.wrap(stage, raw, context=ctx)
-            undo.append((owner, attr, raw))
-            setattr(owner, attr, new)
-        for fn, stage in _module_functions():
-            timed = profiler.wrap(stage, fn)
-            for mod in list(sys.modules.values()):
-                name = getattr(mod, "__name__", "")
-                if not (name.startswith("smem_core") or name.startswith("smem_plugins") or name.startswith("plugins")):
-                    continue
-                for attr, val in list(vars(mod).items()):
-                    if val is fn:
-                        undo.append((mod, attr, val))
-                        setattr(mod, attr, timed)
-        yield profiler
-    finally:
-        for owner, attr, raw in reversed(undo):
-            setattr(owner, attr, raw)
+    with recording(Recorder()):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            g()
+        marked = time.perf_counter() - t0
+    return max((marked - base) / n, 0.0)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -354,10 +212,10 @@ def profile_scene(scene, steps: int = 5, *, warmup: bool = True, keep: str | Pat
             w = copy.deepcopy(data)
             w["steps"] = 1
             simulate(_load(w, folder), Path(tmp) / "warmup", progress=False, log=None)
-        prof = Profiler()
+        prof = StepRecorder()
         out = Path(keep) if keep else Path(tmp) / "run"
         t0 = time.perf_counter()
-        with instrumented(prof):
+        with recording(prof):
             res = simulate(sc, out, progress=False, log=None, overwrite=True)
         wall = time.perf_counter() - t0
         cprof_text = None
@@ -436,33 +294,15 @@ def profile_scene(scene, steps: int = 5, *, warmup: bool = True, keep: str | Pat
 # ---------------------------------------------------------------------- skip report
 @contextlib.contextmanager
 def timed_normalisation(acc: dict):
-    """Time the weighting schemes' normalisation (the closed form or the QP), summed into ``acc["s"]``."""
-    from smem_plugins import weighting
-
-    classes = [c for c in {weighting.RaycastWeighting, *weighting.WEIGHTING_SCHEMES} if "normaliser" in vars(c)]
-    saved = []
-    for cls in classes:
-        orig = vars(cls)["normaliser"]
-
-        def normaliser(self, _orig=orig):
-            fn = _orig(self)
-
-            def timed(*args, **kwargs):
-                t0 = time.perf_counter()
-                try:
-                    return fn(*args, **kwargs)
-                finally:
-                    acc["s"] = acc.get("s", 0.0) + time.perf_counter() - t0
-
-            return timed
-
-        saved.append((cls, orig))
-        cls.normaliser = normaliser
+    """Time the weighting schemes' normalisation (the closed form or the QP; the stage
+    ``weights_normalisation`` with what it calls), summed into ``acc["s"]``."""
+    rec = Recorder()
     try:
-        yield acc
+        with recording(rec):
+            yield acc
     finally:
-        for cls, orig in saved:
-            cls.normaliser = orig
+        acc["s"] = acc.get("s", 0.0) + sum(t for (_, name), t in rec.inclusive.items()
+                                           if name == "weights_normalisation")
 
 
 def _qp_weights(sc_data: dict) -> dict | None:
@@ -624,8 +464,8 @@ def _dynamic_skips(sc, data: dict, folder: Path, steps: int, integ_type: str, it
 
     # -- error term, gravity, constraints: stage times from profiled steps with and without
     def staged(d: dict, calls: dict | None = None) -> tuple[dict, Any]:
-        prof = Profiler()
-        with instrumented(prof):
+        prof = StepRecorder()
+        with recording(prof):
             r = _timed_steps(_load(d, folder), steps)
         tab = prof.table("step")
         if calls is not None:

@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..timing import stage
+
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 #: largest number of free control points n for which the sparse path sums each (n, n) pair block
 #: densely (:meth:`StencilAssembler.assemble_sparse`, 8 n^2 bytes per block); above it the
@@ -135,6 +137,7 @@ class StencilAssembler:
                           shape=(3 * n, 3 * n))
         return K.tocsr()
 
+    @stage("hessian_assembly")
     def assemble(self, A: np.ndarray) -> np.ndarray:
         """(3n, 3n) dense ``sum_k G_k^T A_k G_k`` over the free control points' DOFs (interleaved x, y, z).
 

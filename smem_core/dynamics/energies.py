@@ -25,6 +25,7 @@ import scipy.sparse.linalg as spla
 from ..energies.base import Energy
 from ..energies.elastic import ElasticEnergy, MaterialDomainError, project_psd
 from ..kernels.materials import PointValues, allocate, evaluate
+from ..timing import stage
 from .assembly import StencilAssembler
 
 
@@ -85,6 +86,7 @@ class ElasticTerm(Energy):
         return all(type(m).constant_tangent for m, _ in self.assignments)
 
     # ------------------------------------------------------------------ per point
+    @stage("kinematics")
     def deformation_gradients(self, q: np.ndarray) -> np.ndarray:
         """(k, 3, 3) ``G Pi q`` as ``F[i, c, d]`` for flat DOFs q (linear in q: also the change of F along a
         direction q)."""
@@ -124,6 +126,7 @@ class ElasticTerm(Energy):
                 f"{bad.size} of {r.valid.size} quadrature points are outside their material's domain "
                 f"(e.g. det F <= 0, an inverted point; first points {bad[:5].tolist()})")
 
+    @stage("hessian_assembly")
     def tangents(self, q: np.ndarray, project: bool = False) -> np.ndarray:
         """(k, 9, 9) ``v_k dP/dF_k`` (each block projected onto the PSD cone when ``project``)."""
         r = self.evaluate(q, 2)
@@ -132,22 +135,26 @@ class ElasticTerm(Energy):
         return self.volumes[:, None, None] * D
 
     # ------------------------------------------------------------------ Energy
+    @stage("energy_values")
     def value(self, q: np.ndarray) -> float:
         r = self.evaluate(q, 0)
         if not r.valid.all():
             return float("inf")
         return float(self.volumes @ r.psi)
 
+    @stage("gradient_assembly")
     def gradient(self, q: np.ndarray) -> np.ndarray:
         r = self.evaluate(q, 1)
         self._require_valid(r)
         return self.stress_to_forces(self.volumes[:, None, None] * r.P)
 
+    @stage("gradient_assembly")
     def stress_to_forces(self, S: np.ndarray) -> np.ndarray:
         """Flat ``sum_k G_k^T vec(S_k)`` for per-point 3x3 tensors S (k, 3, 3) (the adjoint of F(q))."""
         Pm = np.asarray(S).transpose(2, 0, 1).reshape(3 * self.k, 3)  # [d k + i, c] = S[i, c, d]
         return np.asarray(self.PiT @ (self.GT @ Pm)).reshape(-1)
 
+    @stage("hessian_products")
     def apply_hessian(self, q: np.ndarray, x: np.ndarray, project: bool = False,
                       tangents: np.ndarray | None = None) -> np.ndarray:
         """``K(q) x`` without assembling K (x flat (3N,) or (3N, m))."""
@@ -175,10 +182,12 @@ class ElasticTerm(Energy):
             a = self._assemblers[key] = StencilAssembler(self.Dq, free)
         return a
 
+    @stage("hessian_assembly")
     def dense_hessian(self, q: np.ndarray, free: np.ndarray, project: bool = False) -> np.ndarray:
         """(3n, 3n) dense Hessian over the DOFs of the control points ``free`` (n of them)."""
         return self.assembler(free).assemble(self.tangents(q, project))
 
+    @stage("hessian_assembly")
     def sparse_hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
         """(3N, 3N) sparse Hessian (block products of :class:`~smem_core.energies.ElasticEnergy`)."""
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -233,10 +242,12 @@ class QuadraticTerm(Energy):
         Q = np.asarray(q, dtype=float).reshape(-1, 3)
         return Q if self.Q0 is None else Q - self.Q0
 
+    @stage("coupling")
     def value(self, q: np.ndarray) -> float:
         U = self._u(q)
         return 0.5 * float(np.sum(U * (self.H @ U)))
 
+    @stage("coupling")
     def gradient(self, q: np.ndarray) -> np.ndarray:
         return np.asarray(self.H @ self._u(q)).reshape(-1)
 

@@ -32,6 +32,7 @@ import scipy.sparse as sp
 from ..errors import SmemError
 from ..linalg import DENSE_LIMIT
 from ..stages.loads import LoadContext
+from ..timing import stage
 from .discretisation import Discretisation
 from .energies import ElasticTerm, QuadraticTerm, kron3
 from .materials import assign_materials, point_densities
@@ -364,6 +365,7 @@ class MechanicalSystem:
         return self.n_free_dofs <= DENSE_LIMIT
 
     # ------------------------------------------------------------------ constraints
+    @stage("constraints")
     def prescribed(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """``(positions, velocities)`` (c, 3) of the fixed control points (in ``fixed`` order) at time t."""
         Q = np.empty((self.fixed.size, 3))
@@ -409,6 +411,7 @@ class MechanicalSystem:
         return Q, V
 
     # ------------------------------------------------------------------ energies and forces
+    @stage("inertia")
     def mass_apply(self, v: np.ndarray) -> np.ndarray:
         """Flat ``M v`` for flat v (3N,)."""
         return np.asarray(self.mass_scalar @ np.asarray(v, dtype=float).reshape(-1, 3)).reshape(-1)
@@ -430,10 +433,12 @@ class MechanicalSystem:
         V = np.asarray(v, dtype=float).reshape(-1, 3)
         return np.asarray(self.mass_rho @ V).sum(axis=0)
 
+    @stage("loads")
     def external_force(self, load_factor: float = 1.0) -> np.ndarray:
         """Flat external force (3N,) [N], scaled by ``load_factor``."""
         return float(load_factor) * self.f_ext.reshape(-1)
 
+    @stage("energy_values")
     def potential(self, q: np.ndarray, load_factor: float = 1.0) -> float:
         """``V_elastic + gamma eps - f^T (q - q0)`` [J] (+inf where a material is undefined)."""
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -446,6 +451,7 @@ class MechanicalSystem:
                 return float("inf")
         return e + self.coupling.value(q) - float(self.external_force(load_factor) @ (q - self.q0.reshape(-1)))
 
+    @stage("gradient_assembly")
     def potential_gradient(self, q: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
         """``dV/dq`` (3N,): internal minus external forces."""
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -454,6 +460,7 @@ class MechanicalSystem:
             g += self.terms.gradient(q)
         return g
 
+    @stage("energy_report")
     def energies(self, q: np.ndarray, v: np.ndarray, load_factor: float = 1.0) -> dict:
         """``kinetic``, ``elastic``, ``coupling``, ``external`` (``-f^T (q - q0)``) and ``total`` [J]."""
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -485,6 +492,7 @@ class MechanicalSystem:
             raise ValueError(f"fmt must be None, 'auto', 'dense' or 'sparse', got {fmt!r}")
         return fmt == "dense"
 
+    @stage("hessian_assembly")
     def stiffness_free(self, q: np.ndarray, project: bool = False, fmt: str | None = None):
         """Reduced stiffness ``K_ff`` (elastic Hessian plus ``2 E_gamma (x) I3``) at q, (3 n_free, 3 n_free):
         a dense array for ``fmt`` "dense", CSR for "sparse", None: dense when :attr:`dense`. Constant
@@ -563,6 +571,7 @@ class MechanicalSystem:
                 out += b * (self.terms_hessian(self.q0.reshape(-1)) @ x)[fd]
         return out
 
+    @stage("hessian_assembly")
     def matrix_free(self, q: np.ndarray, a: float, b: float, project: bool = False, fmt: str | None = None):
         """Reduced ``a M_ff + b K_ff(q)`` (dense array or CSR by ``fmt``, see :meth:`stiffness_free`)."""
         dense = self._format(fmt)
@@ -581,6 +590,8 @@ class MechanicalSystem:
         out = b * K + a * kron3(Ms)
         return sp.csr_matrix(out if H is None else out + b * H)
 
+    # called by the integrator's step itself it lifts a prescribed motion; inside a solver it is a CG product
+    @stage("hessian_products", under={"integrator_other": "lifting"})
     def apply_full(self, q: np.ndarray, x: np.ndarray, a: float, b: float, project: bool = False,
                    tangents: np.ndarray | None = None) -> np.ndarray:
         """Flat ``(a M + b K(q)) x`` over all DOFs, without assembling (x flat (3N,))."""

@@ -5,7 +5,8 @@ profiler, the benchmarks, the conformance checks). One iteration, at most ``unti
 of them:
 
 1. ``before(state)``: untimed, may stop the loop before the step (a time budget);
-2. ``integrator.step(system, state)``, timed with ``clock`` (seconds appended to ``times``);
+2. ``integrator.step(system, state)``, timed with ``clock`` (seconds appended to ``times``) and marked as
+   the stage ``integrator_other`` in the context ``step`` (:mod:`smem_core.timing`);
    an exception goes to ``failed(state, exc)``, which raises, returns a reason to stop, or
    returns None (the exception then propagates);
 3. ``check(step)``: may reject the new state (a divergence, an inversion) and stop;
@@ -20,6 +21,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
+
+from ..timing import stage
+
+#: the mark of a step: what the integrator does itself, and the context of what it calls
+STEP_STAGE = stage("integrator_other", context="step")
+
 
 @dataclass(frozen=True)
 class Step:
@@ -64,7 +71,8 @@ def run_steps(integrator, system, state, until: int, *, every: int = 0,
                 return Ended(state, reason)
         t0 = clock()
         try:
-            new = integrator.step(system, state)
+            with STEP_STAGE:
+                new = integrator.step(system, state)
         except Exception as exc:
             reason = failed(state, exc) if failed is not None else None
             if reason is None:

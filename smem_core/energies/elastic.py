@@ -24,6 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..kernels.materials import PointValues, allocate, evaluate
+from ..timing import stage
 from .base import Energy
 
 
@@ -31,6 +32,7 @@ class MaterialDomainError(ValueError):
     """The DOFs put quadrature points where their material is not defined (e.g. ``det F <= 0``)."""
 
 
+@stage("hessian_assembly")
 def project_psd(A: np.ndarray) -> np.ndarray:
     """Nearest positive semi-definite matrices of symmetric blocks A (k, m, m), in the Frobenius norm.
 

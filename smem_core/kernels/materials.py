@@ -29,6 +29,7 @@ import numpy as np
 import taichi as ti
 
 from ..runtime import ensure_taichi
+from ..timing import stage
 
 f64 = ti.f64
 mat9 = ti.types.matrix(9, 9, f64)
@@ -287,6 +288,7 @@ _DUMMY3 = np.zeros((1, 3, 3))
 _DUMMY9 = np.zeros((1, 9, 9))
 
 
+@stage("material")
 def evaluate(material, F: np.ndarray, *, order: int = 2, points: np.ndarray | None = None,
              out: PointValues | None = None, fused: bool = True) -> PointValues:
     """Energy density, stress and tangent of ``material`` at deformation gradients, in one kernel launch.
