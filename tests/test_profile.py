@@ -72,13 +72,28 @@ def test_the_stages_of_a_profiled_run_sum_to_no_more_than_the_measured_step_time
     assert rec["named_stages_sum_s"] <= rec["stages_sum_s"]
     assert rec["stages_sum_s"] == pytest.approx(rec["step_profiled_s"]["total"], rel=1e-9)
     stages = rec["stages"]
+    # linearly implicit Euler with the lagged solver (CG), pins only: no line search, no lifting
+    assert set(stages) == {"kinematics", "material", "gradient_assembly", "coupling", "loads", "inertia",
+                           "hessian_assembly", "hessian_products", "factorisation", "solve", "constraints",
+                           "integrator_other"}
     for name in ("kinematics", "material", "gradient_assembly", "hessian_assembly", "solve", "factorisation"):
         assert stages[name]["calls_per_step"] > 0, name
+    assert stages["integrator_other"]["calls_per_step"] == 1 and stages["constraints"]["calls_per_step"] == 1
     assert stages["material"]["calls_per_step"] >= 1  # at least one kernel launch a step (psi, P, dP/dF)
     assert set(rec["per_frame"]) >= {"writer:vtu", "checkpoint"}
     assert rec["per_frame"]["writer:vtu"]["calls"] >= 4  # open, a frame each, close
     assert set(rec["setup_s"]) == {"preprocess", "system_build"}
     assert timing.active() is None  # the recorder is gone afterwards
+
+
+def test_a_moving_prescription_is_lifted_once_a_step_and_the_solver_products_stay_hessian_products():
+    twisted = block()
+    twisted["boundary_conditions"].append({"type": "prescribed_rotation", "angular_velocity": 1.0,
+                                           "region": {"box": [[0.2 - 1e-6, -1.0, -1.0], [0.2 + 1e-6, 1.0, 1.0]]},
+                                           "axis": [1.0, 0.0, 0.0], "center": [0.2, 0.05, 0.05]})
+    stages = prof.profile_scene(twisted, steps=2)["stages"]
+    assert stages["lifting"]["calls_per_step"] == 1  # the step's own product (a M + b K) u of the prescribed motion
+    assert stages["hessian_products"]["calls_per_step"] >= 1  # CG's products inside the solve
 
 
 def test_the_skip_report_shows_the_cache_serving_the_second_preprocessing_and_the_kept_factorisations():
