@@ -255,6 +255,24 @@ def test_prescribed_rotation_is_rigid_and_holds_after_the_total_angle():
     assert np.all(v2 == 0)
 
 
+def test_prescribed_translation_moves_together_and_holds_after_the_total_distance():
+    disc = small_discretisation()
+    vel, total = np.array([0.0, 3.0, -4.0]), 1.0  # speed 5: the distance is reached at t = 0.2
+    bc = {"type": "prescribed_translation", "region": {"parts": ["xmax"]}, "velocity": vel.tolist(),
+          "total_distance": total}
+    s = _system(disc, conditions=[bc])
+    rest = disc.q0[s.fixed]
+    for t in (0.0, 0.05, 0.19):
+        x, v = s.prescribed(t)
+        np.testing.assert_allclose(x, rest + vel * t, atol=1e-15)
+        np.testing.assert_allclose(v, np.broadcast_to(vel, rest.shape), atol=0)
+    x1, v1 = s.prescribed(0.2)
+    x2, v2 = s.prescribed(7.0)
+    np.testing.assert_allclose(x2, rest + vel / 5.0 * total, atol=1e-15)
+    np.testing.assert_allclose(x1, x2, atol=1e-15)
+    assert np.all(v2 == 0)
+
+
 def test_length_unit_scales_the_motion_exactly(tmp_path, monkeypatch):
     # the same scene in metres and in millimetres (length_unit "mm", geometry and boxes x 1000) moves the same
     monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path))

@@ -154,6 +154,15 @@ def test_sphere_and_cylinder_match_numerical_integration():
     assert np.diag(c.inertia) == pytest.approx([Ixx, Ixx, Izz], rel=1e-12)
 
 
+def test_truncated_sphere_matches_numerical_integration():
+    R, h = 0.05, 0.03
+    s = references.truncated_sphere(R, h)
+    V, Izz, Ixx = _revolution(lambda z: math.sqrt(R * R - z * z), -h, h)
+    assert s.volume == pytest.approx(V, rel=1e-9)
+    assert np.diag(s.inertia) == pytest.approx([Ixx, Ixx, Izz], rel=1e-7)
+    assert s.centroid == pytest.approx([0.0, 0.0, 0.0])
+
+
 def test_torus_matches_numerical_integration():
     R, a = 1.0, 0.3
     t = references.torus(R, a)
@@ -237,6 +246,25 @@ def test_the_curved_p2_peer_meshes_a_hollow_tube():
     assert res.volume == pytest.approx(area * L, rel=2e-3)
     eb = rho * g * area * L ** 4 / (8 * E * math.pi * (b ** 4 - a ** 4) / 4)
     assert res.end_deflection == pytest.approx(eb, rel=0.03)
+
+
+def test_the_curved_p2_peer_squeezes_a_truncated_sphere_within_the_ritz_bound():
+    # the mesh's volume is the truncated sphere's (mathematics); with nu = 0 the affine field
+    # u = d (z + h) / (2 h) meets both bonded plates and lies in the P2 space, so by minimum potential energy the
+    # P2 force is at most its force E |d| V / (4 h^2) (Rayleigh-Ritz; here 1152 N); the problem is linear, so
+    # twice the displacement gives twice the force and pulling gives the pressing force
+    from smem_core.bench.fem_solids import solve_squeezed_sphere
+
+    R, h, E = 0.05, 0.03, 1e8
+    V = references.truncated_sphere(R, h).volume
+    press = solve_squeezed_sphere(R, h, [0.0, 0.0, -1e-4], E, 0.0, 1000.0, 0.02, modal=False)
+    assert press.volume == pytest.approx(V, rel=2e-3)
+    ritz = E * 1e-4 * press.volume / (4 * h * h)
+    assert 0.5 * ritz < press.reaction_force < ritz
+    double = solve_squeezed_sphere(R, h, [0.0, 0.0, -2e-4], E, 0.0, 1000.0, 0.02, modal=False)
+    assert double.reaction_force == pytest.approx(2.0 * press.reaction_force, rel=1e-9)
+    pull = solve_squeezed_sphere(R, h, [0.0, 0.0, 1e-4], E, 0.0, 1000.0, 0.02, modal=False)
+    assert pull.reaction_force == pytest.approx(press.reaction_force, rel=1e-9)
 
 
 def test_the_p2_peer_s_second_and_third_frequencies_of_the_square_beam(p2_modest):

@@ -61,12 +61,34 @@ def test_cylinder_points_on_implicit_surfaces():
         assert np.allclose(np.hypot(rim[:, 0], rim[:, 1]), r, atol=1e-12)
 
 
+def test_truncated_sphere_points_on_implicit_surfaces():
+    # zone: |X - c| = r with |z| <= h; caps: z = +-h inside the rim circle of radius sqrt(r^2 - h^2)
+    r, h = 0.9, 0.5
+    zone, top, bottom = gen.truncated_sphere(r, h, C).parts
+    d = zone.evaluate(*random_params(zone)) - C
+    assert np.allclose(np.linalg.norm(d, axis=1), r, rtol=0, atol=1e-12)
+    assert np.all(np.abs(d[:, 2]) <= h + 1e-12)
+    rim_r = np.sqrt(r * r - h * h)
+    for cap, z, u_rim in ((top, h, 1.0), (bottom, -h, 0.0)):
+        d = cap.evaluate(*random_params(cap)) - C
+        assert np.allclose(d[:, 2], z, atol=1e-12) and np.all(np.hypot(d[:, 0], d[:, 1]) <= rim_r + 1e-12)
+        rim = cap.evaluate(np.full(50, u_rim), np.linspace(0, 1, 50)) - C
+        assert np.allclose(np.hypot(rim[:, 0], rim[:, 1]), rim_r, atol=1e-12)
+    # the zone's ends are those rims: u = 0 at z = +h, u = 1 at z = -h
+    for u, z in ((0.0, h), (1.0, -h)):
+        e = zone.evaluate(np.full(50, u), np.linspace(0, 1, 50)) - C
+        assert np.allclose(e[:, 2], z, atol=1e-12) and np.allclose(np.hypot(e[:, 0], e[:, 1]), rim_r, atol=1e-12)
+
+
 # --------------------------------------------------------- areas and volumes
 CASES = [
     # (model, exact area, exact volume, extra): textbook formulas for each solid
     (gen.sphere(R, C), 4 * np.pi * R**2, 4 / 3 * np.pi * R**3, 8),
     (gen.torus(R, A, C), 4 * np.pi**2 * R * A, 2 * np.pi**2 * R * A**2, 8),
     (gen.cylinder(0.7, 2.1, C), 2 * np.pi * 0.7 * 2.1 + 2 * np.pi * 0.7**2, np.pi * 0.7**2 * 2.1, 8),
+    # zone 2 pi r (2 h) (Archimedes), caps pi (r^2 - h^2) each; V = pi (2 h r^2 - 2 h^3 / 3)
+    (gen.truncated_sphere(0.9, 0.5, C), 2 * np.pi * 0.9 * 1.0 + 2 * np.pi * (0.81 - 0.25),
+     np.pi * (2 * 0.5 * 0.81 - 2 * 0.125 / 3), 8),
     (gen.box((-1, 0, 2), (0.5, 2, 2.5), 1, 1), 2 * (1.5 * 2 + 2 * 0.5 + 1.5 * 0.5), 1.5 * 2 * 0.5, 0),
     (gen.box((-1, 0, 2), (0.5, 2, 2.5), 3, 2), 2 * (1.5 * 2 + 2 * 0.5 + 1.5 * 0.5), 1.5 * 2 * 0.5, 0),
     (gen.slab_beam(1.0, 0.1, 0.2, 8, 1), 2 * 1.0 * (0.1 + 0.2) + 2 * 0.1 * 0.2, 1.0 * 0.1 * 0.2, 0),
@@ -111,7 +133,8 @@ def test_closed_directions():
 
 
 # ------------------------------------------------------------- tessellation
-@pytest.mark.parametrize("model", [gen.sphere(R, C), gen.torus(R, A), gen.cylinder(0.7, 2.1), gen.box(divisions=2)])
+@pytest.mark.parametrize("model", [gen.sphere(R, C), gen.torus(R, A), gen.cylinder(0.7, 2.1), gen.box(divisions=2),
+                                   gen.truncated_sphere(0.9, 0.5, C)])
 def test_tessellation_orientation_agrees_with_normals(model):
     for p in model.parts:
         t = p.tessellate(4)
@@ -231,6 +254,7 @@ def test_closest_points_on_cylinder_cap_off_the_rim():
         (lambda: gen.slab_beam(slabs=2.5), "slabs"),
         (lambda: gen.slab_beam(axis="w"), "axis must be one of"),
         (lambda: gen.sphere(1.0, (0, 0)), "center"),
+        (lambda: gen.truncated_sphere(1.0, 1.0), "half height must be < radius"),
     ],
 )
 def test_generators_reject_bad_input(call, text):
@@ -240,7 +264,8 @@ def test_generators_reject_bad_input(call, text):
 
 def test_generator_sources_declare_every_argument():
     expected = {"sphere": gen.sphere, "torus": gen.torus, "cylinder": gen.cylinder, "tube": gen.tube, "box": gen.box,
-                "slab_beam": gen.slab_beam, "creature": gen.creature, "torus_arc": gen.torus_arc}
+                "slab_beam": gen.slab_beam, "creature": gen.creature, "torus_arc": gen.torus_arc,
+                "truncated_sphere": gen.truncated_sphere}
     assert [c.type for c in gen.GENERATOR_SOURCES] == list(expected)
     for cls in gen.GENERATOR_SOURCES:
         assert issubclass(cls, GeometrySource) and cls.kind == "geometry" and cls.doc()

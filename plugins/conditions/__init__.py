@@ -1,4 +1,4 @@
-"""Built-in Dirichlet conditions: pinned control points and a prescribed rigid rotation."""
+"""Built-in Dirichlet conditions: pinned control points, a prescribed translation and a prescribed rigid rotation."""
 import numpy as np
 
 from smem_core import hookimpl
@@ -18,6 +18,42 @@ class Pin(BoundaryCondition):
         rest = np.array(rest, dtype=float)
         zero = np.zeros_like(rest)
         return lambda t: (rest, zero)
+
+
+class PrescribedTranslation(BoundaryCondition):
+    """Moves the selected control points together: a translation at a constant velocity (a plate pressed into
+    the model, a clamp pulled), until it has gone ``total_distance``."""
+
+    type = "prescribed_translation"
+    params = {
+        "region": REGION_PARAM,
+        "velocity": Param("vector3", "velocity of the translation", default=[0.0, 0.0, 0.0],
+                          unit="model length/s"),
+        "total_distance": Param("number", "distance after which the motion holds; null for none", default=None,
+                                unit="model length", extra={"type": ["number", "null"], "minimum": 0}),
+    }
+
+    def displacement(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(displacement (3,), velocity (3,))`` [model length, model length/s] at time t [s]: ``velocity t``
+        until its length reaches ``total_distance``, then held there."""
+        v = np.asarray(self.config["velocity"], dtype=float)
+        total = self.config["total_distance"]
+        d = v * float(t)
+        speed = float(np.linalg.norm(v))
+        if total is not None and speed > 0.0 and speed * abs(float(t)) >= float(total):
+            return v / speed * float(total) * np.sign(float(t)), np.zeros(3)
+        return d, v
+
+    def motion(self, rest, unit, where):
+        if not np.all(np.isfinite(np.asarray(self.config["velocity"], dtype=float))):
+            raise SmemError(f"{where}.velocity: must be three finite numbers, got {self.config['velocity']}")
+        rest = np.array(rest, dtype=float)
+
+        def at(t: float):
+            d, v = self.displacement(t)
+            return rest + d * unit, np.broadcast_to(v * unit, rest.shape).copy()
+
+        return at
 
 
 def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -67,7 +103,7 @@ class PrescribedRotation(BoundaryCondition):
         return at
 
 
-CONDITIONS = (Pin, PrescribedRotation)
+CONDITIONS = (Pin, PrescribedTranslation, PrescribedRotation)
 
 
 @hookimpl

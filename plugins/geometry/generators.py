@@ -102,6 +102,35 @@ def cylinder(radius: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -
     return Model(parts=parts, source="generator:cylinder")
 
 
+def truncated_sphere(radius: float = 0.5, half_height: float = 0.3, center=(0.0, 0.0, 0.0)) -> Model:
+    """The part of a sphere between the planes ``z = +-half_height`` through ``center``: three rational
+    biquadratic parts, a solid with two flat faces (a ball squeezed between plates).
+
+    Lateral surface ``zone``: the meridian arc from the top rim to the bottom rim, one rational quadratic
+    piece (its middle control point where the end tangents meet, at ``(R / cos a, 0)`` with weight ``cos a``,
+    ``sin a = h / R``), revolved. Caps ``cap_top`` / ``cap_bottom``: disks of radius ``sqrt(R^2 - h^2)``
+    as those of :func:`cylinder`.
+    """
+    R = _positive(radius, "radius", "truncated_sphere")
+    h = _positive(half_height, "half height", "truncated_sphere")
+    if not h < R:
+        raise GeometryError(f"half height must be < radius, got half_height={h}, radius={R}",
+                            source="truncated_sphere generator")
+    c = _center(center, "truncated_sphere")
+    rim = float(np.sqrt(R * R - h * h))
+    cos_a = rim / R
+    knots = np.array([0, 0, 0, 1, 1, 1], dtype=float)
+    zone = np.array([[rim, h], [R / cos_a, 0.0], [rim, -h]])  # top rim -> bottom rim: faces outward
+    cap_top = np.array([[0.0, h], [0.5 * rim, h], [rim, h]])
+    cap_bot = np.array([[rim, -h], [0.5 * rim, -h], [0.0, -h]])
+    parts = [
+        _revolve(zone, np.array([1.0, cos_a, 1.0]), knots, 2, c, "zone"),
+        _revolve(cap_top, np.ones(3), knots, 2, c, "cap_top"),
+        _revolve(cap_bot, np.ones(3), knots, 2, c, "cap_bottom"),
+    ]
+    return Model(parts=parts, source="generator:truncated_sphere")
+
+
 def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -> Model:
     """A hollow tube along z, centred at ``center``: four rational biquadratic parts.
 
@@ -421,6 +450,23 @@ class CylinderSource(GeometrySource):
         return cylinder(self.config["radius"], self.config["height"], self.config["center"])
 
 
+class TruncatedSphereSource(GeometrySource):
+    """A sphere cut by the planes z = +-half_height: a rational biquadratic zone and two flat disk caps."""
+
+    type = "truncated_sphere"
+    params = {
+        "radius": Param("number", "radius of the sphere", default=0.5, unit=_LEN, exclusive_minimum=0),
+        "half_height": Param("number", "distance from the centre to each flat face (below the radius)",
+                             default=0.3, unit=_LEN, exclusive_minimum=0),
+        "center": _CENTER,
+    }
+
+    @_at_geometry
+    def load(self) -> Model:
+        c = self.config
+        return truncated_sphere(c["radius"], c["half_height"], c["center"])
+
+
 class TubeSource(GeometrySource):
     """A hollow tube along z: outer and inner lateral surfaces and two annular caps, rational biquadratic NURBS."""
 
@@ -537,4 +583,4 @@ class SlabBeamSource(GeometrySource):
 
 
 GENERATOR_SOURCES = (SphereSource, TorusSource, CylinderSource, TubeSource, BoxSource, SlabBeamSource,
-                     CreatureSource, TorusArcSource)
+                     CreatureSource, TorusArcSource, TruncatedSphereSource)

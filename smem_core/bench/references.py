@@ -276,6 +276,17 @@ def tube(inner: float = 0.4, outer: float = 0.5, height: float = 1.0, center=(0.
     return _diag_inertia(V, center, ixx, ixx, 0.5 * (a ** 2 + b ** 2), "tube")
 
 
+def truncated_sphere(radius: float = 0.5, half_height: float = 0.3, center=(0.0, 0.0, 0.0)) -> ExactSolid:
+    """The sphere between ``z = +-h`` (disks of radius ``r(z)^2 = R^2 - z^2``, integrated over z):
+    ``V = pi (2 h R^2 - 2 h^3 / 3)``, ``int (x^2 + y^2) = pi/2 (2 h R^4 - 4/3 R^2 h^3 + 2/5 h^5)``,
+    ``int z^2 = pi (2/3 R^2 h^3 - 2/5 h^5)``; ``I_xx = int (x^2 + y^2) / 2 + int z^2``."""
+    R, h = float(radius), float(half_height)
+    V = math.pi * (2.0 * h * R ** 2 - 2.0 * h ** 3 / 3.0)
+    izz = 0.5 * math.pi * (2.0 * h * R ** 4 - 4.0 / 3.0 * R ** 2 * h ** 3 + 0.4 * h ** 5)
+    ixx = 0.5 * izz + math.pi * (2.0 / 3.0 * R ** 2 * h ** 3 - 0.4 * h ** 5)
+    return _diag_inertia(V, center, ixx / V, ixx / V, izz / V, "truncated_sphere")
+
+
 def torus_arc(major: float = 1.0, minor: float = 0.05, angle: float = 90.0, center=(0.0, 0.0, 0.0)) -> ExactSolid:
     """The ring-torus arc about z from azimuth 0 to ``angle`` [degrees] (tube radius a, centre-line radius R):
     ``V = pi a^2 R t``; with ``D = int r^2 dA = pi a^2 (R^2 + a^2/4)`` and ``D3 = int r^3 dA =
@@ -317,7 +328,8 @@ def slab_beam(length: float = 1.0, width: float = 0.1, height: float = 0.1, axis
     return ExactSolid("slab_beam", s.volume, s.centroid, s.inertia)
 
 
-_SOLIDS = {"sphere": sphere, "torus": torus, "cylinder": cylinder, "tube": tube, "torus_arc": torus_arc, "box": box,
+_SOLIDS = {"sphere": sphere, "torus": torus, "cylinder": cylinder, "tube": tube, "torus_arc": torus_arc,
+           "truncated_sphere": truncated_sphere, "box": box,
            "slab_beam": slab_beam}
 
 
