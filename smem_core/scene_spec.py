@@ -103,8 +103,9 @@ SECTIONS: dict[str, dict[str, Param]] = {
             default=1.0, minimum=0,
         ),
         "kappa_mass": Param(
-            "json", "error-term mass: mu_E = kappa_mass rho l (dimensionless); null: 0.1 kappa, so that the motions "
-            "only the error term holds keep their frequencies, sqrt(kappa E / (kappa_mass rho)) / l, whatever kappa",
+            "json", "error-term mass: mu_E = kappa_mass rho l (dimensionless); null: 0.001 kappa with the kernel error "
+            "term, 0.1 kappa with blend or own, so that the motions only the error term holds keep their frequencies, "
+            "sqrt(kappa E / (kappa_mass rho)) / l, whatever kappa (with kernel, above a stocky body's first modes)",
             default=None, schema={"type": ["number", "null"], "minimum": 0},
         ),
         "length": Param(

@@ -65,7 +65,7 @@ def test_a_closed_form_reference_takes_numbers_only():
 
 def test_kappa_moves_neither_the_deflection_nor_the_three_frequencies(tmp_path):
     # the default's error term acts on the motions the fits do not see, and its mass follows its stiffness
-    # (coupling.kappa_mass null = 0.1 kappa): those motions' frequencies stay where they are and the rest of the
+    # (coupling.kappa_mass null = 0.001 kappa with the kernel error term): those motions' frequencies stay where they are and the rest of the
     # system does not see them. With kappa_mass fixed at 0.1, kappa = 0.01 brought a motion held by the error
     # term alone down to 15.8 Hz, below the cylinder's second bending mode (third frequency -41 %, measured).
     # Issue target: less than 0.5 % over kappa 0.01 ... 100.
@@ -77,3 +77,82 @@ def test_kappa_moves_neither_the_deflection_nor_the_three_frequencies(tmp_path):
     for key in ("end_deflection", "first_frequency", "second_frequency", "third_frequency"):
         vals = [r["values"][key] for r in rows]
         assert max(vals) - min(vals) <= 1e-6 * abs(vals[1]), (key, vals)
+
+
+def _mechanics(scene: dict):
+    from smem_core.bench.harness import build_level
+
+    art, _ = build_level(scene, ROOT / "scenes", "mechanics")
+    return art["mechanics"]
+
+
+def _squeezed(refine: dict, **coupling) -> dict:
+    scene = json.loads((ROOT / "scenes" / "squeezed_sphere.json").read_text())
+    scene["geometry"]["refine"] = refine
+    scene["output"] = []
+    if coupling:
+        scene["coupling"] = coupling
+    return scene
+
+
+def test_reaction_force_of_a_box_pressed_without_lateral_strain_converges_to_the_exact_force(tmp_path, monkeypatch):
+    # nu = 0: the bonded plates then hold nothing sideways, u = -delta z / H e_z is the exact solution and the
+    # force is E A delta / H = 1e6 * 0.02 * 1e-4 / 0.1 = 20 N (mathematics). The default reproduces that affine
+    # field (patch test), but it is not the discrete equilibrium: the volumetric field near the plates also
+    # depends on free control points (the map does not interpolate the surface), so the force converges
+    # instead: -2.2e-4 / -1.1e-4 / -6.1e-5 at 1 / 2 / 4 divisions per face (measured; the paper's formulation
+    # -27 % at 2)
+    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path))
+
+    def force(divisions: int, velocity: float) -> float:
+        scene = {
+            "geometry": {"type": "box", "lower": [0, 0, 0], "upper": [0.2, 0.1, 0.1], "divisions": divisions,
+                         "degree": 2},
+            "materials": [{"type": "linear", "youngs_modulus": 1e6, "poisson_ratio": 0.0, "density": 1000.0}],
+            "boundary_conditions": [
+                {"type": "pin", "region": {"box": [[-1, -1, -1e-9], [1, 1, 1e-9]]}},
+                {"type": "prescribed_translation", "region": {"box": [[-1, -1, 0.1 - 1e-9], [1, 1, 0.1 + 1e-9]]},
+                 "velocity": [0.0, 0.0, velocity]},
+            ],
+            "integrator": {"type": "quasi_static"}, "steps": 1, "output": [],
+        }
+        return _mechanics(scene).values("reaction_force")["reaction_force"]
+
+    errors = [abs(force(d, -1e-4) / 20.0 - 1.0) for d in (1, 2, 4)]
+    assert errors[0] > errors[1] > errors[2] and errors[0] < 3e-4
+    # pulled instead of pressed: the plate then pulls along its motion (linear: the same force)
+    assert force(1, 1e-4) == pytest.approx(force(1, -1e-4), rel=1e-9)
+
+
+def test_reaction_force_is_twice_the_energy_over_the_displacement(tmp_path, monkeypatch):
+    # Clapeyron's theorem for a linear static solve with prescribed displacements and no loads: F delta = 2 W
+    # (the force from the gradient at the held points, the energy from the potential: two computations)
+    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path))
+    mech = _mechanics(_squeezed({"u": 2, "parts": ["zone"]}))
+    force = mech.values("reaction_force")["reaction_force"]
+    energy = mech.values("twist_energy")["twist_energy"]  # the potential energy after the static solve
+    assert force > 0
+    assert force * 1e-4 == pytest.approx(2.0 * energy, rel=1e-8)
+
+
+def test_reaction_force_needs_a_moving_condition(tmp_path, monkeypatch):
+    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path))
+    scene = _squeezed({"u": 1, "parts": ["zone"]})
+    scene["boundary_conditions"][1]["velocity"] = [0.0, 0.0, 0.0]
+    with pytest.raises(SmemError, match="reaction_force: no held control point moves"):
+        _mechanics(scene).values("reaction_force")
+
+
+def test_the_squeezed_balls_lowest_modes_are_not_the_error_terms(tmp_path, monkeypatch):
+    # the default's error term holds the motions the fits do not see, with frequencies
+    # sqrt(kappa E / (kappa_mass rho)) / l; its default mass (0.001 kappa) keeps them above this stocky body's
+    # first modes, so lowering it further moves nothing. At 0.1 kappa they were the lowest three modes, all at
+    # 1036 Hz, below the ball's first mode (about 1300 Hz by the P2 peer; measured).
+    monkeypatch.setenv("SMEM_CACHE_DIR", str(tmp_path))
+    refine = {"u": 2, "parts": ["zone"]}
+    default = _mechanics(_squeezed(refine)).values("first_frequency")
+    lighter = _mechanics(_squeezed(refine, kappa_mass=1e-5)).values("first_frequency")
+    for key in ("first_frequency", "second_frequency", "third_frequency"):
+        assert default[key] == pytest.approx(lighter[key], rel=1e-6)
+    heavy = _mechanics(_squeezed(refine, kappa_mass=0.1)).values("first_frequency")
+    assert heavy["first_frequency"] < 0.75 * default["first_frequency"]

@@ -476,12 +476,9 @@ def _dynamic_skips(sc, data: dict, folder: Path, steps: int, integ_type: str, it
     calls_k: dict = {}
     tab_k, r_k = staged(data, calls_k)
     d0 = copy.deepcopy(data)
-    from ..dynamics.system import KAPPA, KAPPA_MASS
-
     c = data.get("coupling") or {}
     # kappa_mass kept at the scene's resolved value (its default follows kappa, which this zeroes)
-    km = c.get("kappa_mass")
-    d0["coupling"] = {**c, "kappa": 0.0, "kappa_mass": KAPPA_MASS * c.get("kappa", KAPPA) if km is None else km}
+    d0["coupling"] = {**c, "kappa": 0.0, "kappa_mass": float(r_k["system"].kappa_mass)}
     try:
         tab_0, r_0 = staged(d0)
         H = r_0["system"].coupling.H

@@ -8,7 +8,7 @@
 from .discretisation import Discretisation
 from .energies import ElasticTerm, QuadraticTerm
 from .materials import assign_materials
-from .system import KAPPA, KAPPA_MASS, MechanicalSystem
+from .system import KAPPA, KAPPA_MASS, KAPPA_MASS_KERNEL, MechanicalSystem, default_kappa_mass
 
 __all__ = ["Discretisation", "MechanicalSystem", "ElasticTerm", "QuadraticTerm", "assign_materials", "KAPPA",
-           "KAPPA_MASS"]
+           "KAPPA_MASS", "KAPPA_MASS_KERNEL", "default_kappa_mass"]

@@ -40,9 +40,20 @@ from .terms import TermContext, TermSum
 
 #: default error-term coefficients (dimensionless): kappa, and kappa_mass per unit kappa where kappa_mass is not
 #: given (the error term's mass then follows its stiffness, so the frequencies of the motions it alone holds,
-#: sqrt(gamma / mu) = sqrt(kappa E / (kappa_mass rho)) / l, do not move with kappa)
+#: sqrt(gamma / mu) = sqrt(kappa E / (kappa_mass rho)) / l, do not move with kappa). KAPPA_MASS: with the
+#: ``blend`` and ``own`` error terms (the paper's value). KAPPA_MASS_KERNEL: with ``kernel``, whose motions are
+#: the fits' kernel, which neither the map's mass nor elasticity sees: their frequencies are then
+#: sqrt(1000 E / rho) / l, above a stocky body's first modes (at 0.1 they were sqrt(10 E / rho) / l, and a ball
+#: squeezed between plates had them at 1036 Hz, below its first physical mode, 1296 Hz)
 KAPPA = 1.0
 KAPPA_MASS = 0.1
+KAPPA_MASS_KERNEL = 1e-3
+
+
+def default_kappa_mass(kappa: float, error: str) -> float:
+    """``coupling.kappa_mass`` where the scene leaves it null: ``KAPPA_MASS_KERNEL kappa`` for the ``kernel``
+    error term, ``KAPPA_MASS kappa`` otherwise."""
+    return (KAPPA_MASS_KERNEL if error == "kernel" else KAPPA_MASS) * float(kappa)
 
 #: a constant stiffness (:meth:`MechanicalSystem.linear_stiffness`) more than this fraction stored is kept dense
 DENSE_APPLY_FILL = 0.5
@@ -115,7 +126,7 @@ class MechanicalSystem:
         """Assemble the system of a discretisation (in model units, ``disc.unit`` metres each).
 
         materials / loads / conditions: stage instances; ``length``: the model length ``l`` in
-        model units (default: the bounding-box diagonal); ``kappa_mass``: None for ``KAPPA_MASS * kappa``. ``where``: JSON paths of the stage
+        model units (default: the bounding-box diagonal); ``kappa_mass``: None for :func:`default_kappa_mass`. ``where``: JSON paths of the stage
         lists for messages (defaults ``$.materials``, ``$.loads``, ``$.boundary_conditions``, ``$.terms``).
         terms: the scene's :class:`~smem_core.stages.term.Term` stages, bound here; ``load_model``: a
         callable returning the model (for terms that need its surfaces); ``base_dir``: the scene's folder.
@@ -132,7 +143,7 @@ class MechanicalSystem:
         where = {"materials": "$.materials", "loads": "$.loads", "boundary_conditions": "$.boundary_conditions",
                  "coupling": "$.coupling", "terms": "$.terms", **(where or {})}
         if kappa_mass is None:
-            kappa_mass = KAPPA_MASS * float(kappa)
+            kappa_mass = default_kappa_mass(kappa, error)
         for name, val in (("kappa", kappa), ("kappa_mass", kappa_mass)):
             if not (np.isfinite(val) and val >= 0):
                 raise SmemError(f"{where['coupling']}.{name}: must be a finite number >= 0, got {val!r}")
@@ -146,7 +157,7 @@ class MechanicalSystem:
                 raise SmemError(
                     f"{where['coupling']}: kappa and kappa_mass are both 0, but the fits see only {seen} of the {N} "
                     "control-point motions per coordinate: the others would have neither mass nor stiffness and "
-                    "every solve would be singular; give both a positive value (defaults: kappa 1, kappa_mass 0.1 kappa)")
+                    "every solve would be singular; give both a positive value (defaults: kappa 1, kappa_mass 0.001 kappa with the kernel error term, 0.1 kappa otherwise)")
         if k == 0:
             raise SmemError("quadrature: the model has no quadrature point; refine the quadrature grid")
         n_bodies = max(1, len(disc.bodies))
