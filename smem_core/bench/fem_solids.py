@@ -8,11 +8,15 @@ linear isotropic elasticity:
   clamped on the face z = -L/2, gravity along -y): :func:`solve_cylinder`;
 - a curved beam, the ring-torus arc of :func:`smem_plugins.geometry.generators.torus_arc` (centre line
   ``R (cos t, sin t, 0)``, t from 0 to the arc's angle, tube radius a, clamped on its end face in the plane
-  y = 0, gravity along -z, perpendicular to the arc's plane): :func:`solve_torus_arc`.
+  y = 0, gravity along -z, perpendicular to the arc's plane): :func:`solve_torus_arc`;
+- a ball squeezed between two plates, the truncated sphere of
+  :func:`smem_plugins.geometry.generators.truncated_sphere` (radius R, flat faces z = +-h bonded to the plates,
+  the bottom one held, the top one displaced by a given vector, no gravity): :func:`solve_squeezed_sphere`.
 
-The answer is the quantity smem's ``end_deflection`` measure gives: the area mean over the free end face of
-the displacement along the gravity, and the three lowest eigenfrequencies (shift-invert Lanczos about 0). Timed by
-stage, the meshing included.
+The answers are the quantities smem's measures give: for the cantilevers ``end_deflection``, the area mean
+over the free end face of the displacement along the gravity; for the squeezed ball ``reaction_force``, the
+force of the top plate on the ball along its displacement; and the three lowest eigenfrequencies of the held
+solid (shift-invert Lanczos about 0). Timed by stage, the meshing included.
 
 gmsh and scikit-fem are the optional dependency ``smem[bench]``.
 """
@@ -42,7 +46,8 @@ def _libs():
 @dataclass
 class SolidResult:
     """One P2 solve of a curved solid: element size h [m], tetrahedra, dofs (scalar unknowns),
-    end_deflection [m] (area mean over the free end of the displacement along the gravity), first_frequency,
+    end_deflection [m] (area mean over the free end of the displacement along the gravity) or reaction_force [N]
+    (of a prescribed face on the solid, along its displacement), first_frequency,
     second_frequency and third_frequency [Hz] (the three lowest, ascending) or None,
     volume [m^3] of the mesh, seconds per stage (mesh, assembly, factor, static_solve, eigen_solve; static)."""
 
@@ -50,6 +55,7 @@ class SolidResult:
     tetrahedra: int
     dofs: int
     end_deflection: float | None = None
+    reaction_force: float | None = None
     first_frequency: float | None = None
     second_frequency: float | None = None
     third_frequency: float | None = None
@@ -57,8 +63,10 @@ class SolidResult:
     seconds: dict = field(default_factory=dict)
 
 
-def _mesh(build, h: float):
-    """Second-order tetrahedral skfem mesh (MeshTet2) of the OCC solid that ``build(gmsh)`` adds, size ``h``."""
+def _mesh(build, h: float, grade=None):
+    """Second-order tetrahedral skfem mesh (MeshTet2) of the OCC solid that ``build(gmsh)`` adds, size ``h``;
+    ``grade(gmsh, h)``, if given, sets a background size field (finer elements where the solution is singular)
+    and returns the smallest size it asks for."""
     gmsh, meshio, _ = _libs()
     from skfem.io.meshio import from_meshio
 
@@ -68,8 +76,9 @@ def _mesh(build, h: float):
         gmsh.model.add("solid")
         build(gmsh)
         gmsh.model.occ.synchronize()
+        smallest = grade(gmsh, h) if grade is not None else h
         gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * h)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * smallest)
         gmsh.model.mesh.generate(3)
         gmsh.model.mesh.setOrder(2)
         with tempfile.TemporaryDirectory() as tmp:
@@ -97,6 +106,67 @@ def torus_arc_mesh(major: float, minor: float, angle: float, h: float):
     """Second-order tetrahedral skfem mesh (MeshTet2) of the ring-torus arc about z from azimuth 0 to ``angle``
     [degrees] (OCC's torus with an angular opening starts at the plane y = 0)."""
     return _mesh(lambda gmsh: gmsh.model.occ.addTorus(0.0, 0.0, 0.0, major, minor, angle=np.radians(angle)), h)
+
+
+def truncated_sphere_mesh(radius: float, half_height: float, h: float):
+    """Second-order tetrahedral skfem mesh (MeshTet2) of the sphere about the origin between ``z = +-half_height``
+    (OCC's sphere with latitude limits +-asin(half_height / radius): a zone with two flat disk faces)."""
+    lat = float(np.arcsin(half_height / radius))
+    return _mesh(lambda gmsh: gmsh.model.occ.addSphere(0.0, 0.0, 0.0, radius, angle1=-lat, angle2=lat), h,
+                 grade=_rim_grading(half_height, radius) if RIM_GRADING else None)
+
+
+#: the truncated sphere's rims, where a bonded face meets the free surface, carry a stress singularity (a
+#: bonded edge, which slows P2 convergence there); the peer's mesh is graded towards them: size
+#: ``RIM_GRADING[0] h`` on the rims, growing linearly to h at ``RIM_GRADING[1]`` radii (None: uniform)
+RIM_GRADING: tuple | None = (0.25, 0.4)
+
+
+def _rim_grading(half_height: float, radius: float):
+    def grade(gmsh, h):
+        ratio, reach = RIM_GRADING
+        tol = 1e-4 * radius  # OCC pads its bounding boxes by about 1e-7
+        rims = [tag for dim, tag in gmsh.model.getEntities(1)
+                if abs(abs(gmsh.model.getBoundingBox(dim, tag)[2]) - half_height) < tol
+                and abs(gmsh.model.getBoundingBox(dim, tag)[5] - gmsh.model.getBoundingBox(dim, tag)[2]) < tol]
+        f = gmsh.model.mesh.field
+        dist = f.add("Distance")
+        f.setNumbers(dist, "CurvesList", rims)
+        f.setNumber(dist, "Sampling", 200)
+        th = f.add("Threshold")
+        f.setNumber(th, "InField", dist)
+        f.setNumber(th, "SizeMin", ratio * h)
+        f.setNumber(th, "SizeMax", h)
+        f.setNumber(th, "DistMin", 0.0)
+        f.setNumber(th, "DistMax", reach * radius)
+        f.setAsBackgroundMesh(th)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+        return ratio * h
+
+    return grade
+
+
+def _modal(Kf, basis, free, density: float, lu, sec: dict, res: SolidResult) -> None:
+    """The three lowest eigenfrequencies [Hz] of the held solid into ``res`` (timed ``eigen_solve``)."""
+    _, _, skfem = _libs()
+    from skfem.helpers import dot
+
+    @skfem.BilinearForm
+    def mass(a, b, w):
+        return density * dot(a, b)
+
+    t0 = time.perf_counter()
+    res.first_frequency, res.second_frequency, res.third_frequency = fem_peer.frequencies(
+        Kf, skfem.asm(mass, basis)[free][:, free].tocsc(), lu, 3)
+    sec["eigen_solve"] = time.perf_counter() - t0
+
+
+def _volume(mesh) -> float:
+    _, _, skfem = _libs()
+    return float(skfem.Functional(lambda w: 1.0 + 0.0 * w.x[0]).assemble(
+        skfem.Basis(mesh, skfem.ElementTetP1(), intorder=4)))
 
 
 def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: float, poisson_ratio: float,
@@ -144,19 +214,10 @@ def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: f
     along = skfem.Functional(lambda w: dot(w["u"], down[:, None, None] + 0.0 * w["u"])).assemble(
         fb, u=fb.interpolate(u))
     area = skfem.Functional(lambda w: 1.0 + 0.0 * w.x[0]).assemble(fb)
-    volume = skfem.Functional(lambda w: 1.0 + 0.0 * w.x[0]).assemble(skfem.Basis(mesh, skfem.ElementTetP1(),
-                                                                                   intorder=4))
     res = SolidResult(h=float(h), tetrahedra=int(mesh.t.shape[1]), dofs=int(K.shape[0]),
-                      end_deflection=float(along / area), volume=float(volume))
+                      end_deflection=float(along / area), volume=_volume(mesh))
     if modal:
-        @skfem.BilinearForm
-        def mass(a, b, w):
-            return density * dot(a, b)
-
-        t0 = time.perf_counter()
-        res.first_frequency, res.second_frequency, res.third_frequency = fem_peer.frequencies(
-            Kf, skfem.asm(mass, basis)[free][:, free].tocsc(), lu, 3)
-        sec["eigen_solve"] = time.perf_counter() - t0
+        _modal(Kf, basis, free, density, lu, sec, res)
     sec["static"] = sec["mesh"] + sec["assembly"] + sec["factor"] + sec["static_solve"]
     res.seconds = sec
     return res
@@ -193,3 +254,51 @@ def solve_torus_arc(major: float, minor: float, angle: float, youngs_modulus: fl
 
     return _solve(mesh, at_start, at_end, np.array([0.0, 0.0, -float(gravity)]), youngs_modulus, poisson_ratio,
                   density, h, modal, time.perf_counter() - t0)
+
+
+def solve_squeezed_sphere(radius: float, half_height: float, displacement, youngs_modulus: float,
+                          poisson_ratio: float, density: float, h: float, *, modal: bool = True) -> SolidResult:
+    """The truncated sphere (radius ``radius``, flat faces at ``z = +-half_height`` [m]) with its bottom face held
+    and its top face moved by ``displacement`` (3,) [m] (both bonded: every component prescribed), no loads, with
+    P2 tetrahedra of size ``h``. ``reaction_force`` [N]: the top face's nodal reactions ``K u`` summed and
+    projected on the displacement's direction (which equals ``2 W / |displacement|``, W the strain energy, by
+    Clapeyron's theorem); the frequencies: both faces held. See the module docstring."""
+    _, _, skfem = _libs()
+    from skfem.models.elasticity import lame_parameters, linear_elasticity
+
+    t0 = time.perf_counter()
+    mesh = truncated_sphere_mesh(radius, half_height, h)
+    sec: dict[str, float] = {"mesh": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    vec = skfem.ElementVector(skfem.ElementTetP2())
+    basis = skfem.Basis(mesh, vec, intorder=4)  # quadratic mapping: see _solve
+    sec["mesh"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    K = skfem.asm(linear_elasticity(*lame_parameters(youngs_modulus, poisson_ratio)), basis).tocsr()
+    tol = 1e-9 * radius
+    bottom = basis.get_dofs(lambda x: x[2] < -half_height + tol)
+    top = basis.get_dofs(lambda x: x[2] > half_height - tol)
+    d = np.asarray(displacement, dtype=float)
+    u = np.zeros(K.shape[0])
+    for k in range(3):
+        u[top.all(f"u^{k + 1}")] = d[k]
+    held = np.union1d(bottom.all(), top.all())
+    free = basis.complement_dofs(held)
+    Kf = K[free][:, free].tocsc()
+    sec["assembly"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    lu = fem_peer.factor(Kf)
+    sec["factor"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    u[free] = lu.solve(-(K[free][:, held] @ u[held]))
+    sec["static_solve"] = time.perf_counter() - t0
+    r = K @ u
+    on_top = top.all()
+    force = float(r[on_top] @ u[on_top]) / float(np.linalg.norm(d))
+    res = SolidResult(h=float(h), tetrahedra=int(mesh.t.shape[1]), dofs=int(K.shape[0]), reaction_force=force,
+                      volume=_volume(mesh))
+    if modal:
+        _modal(Kf, basis, free, density, lu, sec, res)
+    sec["static"] = sec["mesh"] + sec["assembly"] + sec["factor"] + sec["static_solve"]
+    res.seconds = sec
+    return res

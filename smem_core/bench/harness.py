@@ -174,20 +174,47 @@ def _time_steps(art: dict, steps: int, step_repeats: int) -> dict:
 
 
 # ---------------------------------------------------------------------- peers
+def _squeeze_displacement(suite: Suite, sc) -> np.ndarray:
+    """The top plate's displacement [m] of a squeezed-ball scene: its one ``prescribed_translation`` at the end of
+    a static solve (pseudo-time 1); the scene must have no loads."""
+    from ..simulation import LENGTH_UNITS
+
+    if sc.get("loads"):
+        raise SmemError(f"{suite.source}: the squeezed-sphere P2 peer solves the plates' displacement alone; the base "
+                        "scene has loads")
+    moving = [i for i, bc in enumerate(sc.get("boundary_conditions") or []) if bc.get("type") == "prescribed_translation"]
+    if len(moving) != 1:
+        raise SmemError(f"{suite.source}: the squeezed-sphere P2 peer needs exactly one prescribed_translation (the "
+                        f"top plate) in the base scene's boundary_conditions, got {len(moving)}")
+    stage = sc.stage("boundary_conditions", moving[0])
+    return np.asarray(stage.displacement(1.0)[0], dtype=float) * LENGTH_UNITS[sc.get("length_unit")]
+
+
 def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
-    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder, tube or torus arc (:mod:`.fem_solids`),
-    one row per element size ``spec["sizes"]`` [m], and the Richardson extrapolation of each answer in the size."""
+    """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder, tube, torus arc or squeezed truncated
+    sphere (:mod:`.fem_solids`), one row per element size ``spec["sizes"]`` [m], and the Richardson extrapolation
+    of each answer in the size."""
     from . import fem_peer, fem_solids
 
     geo = suite.scene.get("geometry") or {}
     kind = geo.get("type")
-    wanted = ("torus_arc",) if spec.get("problem") == "torus_arc" else ("cylinder", "tube")
+    wanted = {"torus_arc": ("torus_arc",), "squeezed_sphere": ("truncated_sphere",)}.get(spec.get("problem"),
+                                                                                        ("cylinder", "tube"))
     if kind not in wanted:
         raise SmemError(f"{suite.source}: peer problem {spec.get('problem')!r} needs a {' or '.join(wanted)} geometry "
                         f"in the base scene, got {kind!r}")
     sc = _load(suite.scene, suite.scene_dir)  # the base scene with its defaults filled
     geo = sc.get("geometry")
     mat = (sc.get("materials") or [{}])[0]
+    if kind == "truncated_sphere":
+        d = _squeeze_displacement(suite, sc)
+        material = (float(mat["youngs_modulus"]), float(mat["poisson_ratio"]), float(mat["density"]))
+
+        def solve(h):
+            return fem_solids.solve_squeezed_sphere(float(geo["radius"]), float(geo["half_height"]), d, *material, h,
+                                                    modal=bool(spec.get("modal", True)))
+
+        return _peer_rows(solve, spec)
     loads = sc.get("loads")
     gravity = sc.registry.get("load", "gravity").params["acceleration"].default  # the scene has no load
     acc = np.asarray(loads[0].get("acceleration", gravity) if loads else gravity, dtype=float)
@@ -209,6 +236,14 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
         def solve(h):
             return fem_solids.solve_cylinder(radius, float(geo["height"]), *material, h,
                                              modal=bool(spec.get("modal", True)), inner=inner)
+    return _peer_rows(solve, spec)
+
+
+def _peer_rows(solve, spec: dict) -> tuple[list[dict], dict]:
+    """One row per element size of ``spec["sizes"]`` from ``solve(h)`` (a :class:`fem_solids.SolidResult`), and the
+    Richardson extrapolation of each answer (unless ``spec["extrapolate"]`` is false)."""
+    from . import fem_peer
+
     series = "FEM P2 curved"
     rows, answers, sizes = [], {}, []
     for h in spec["sizes"]:
@@ -216,13 +251,14 @@ def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
             res = solve(float(h))
         secs = dict(res.seconds)
         secs["total"] = secs.get("static", 0.0) + secs.get("eigen_solve", 0.0)
-        values = {"end_deflection": res.end_deflection, "first_frequency": res.first_frequency,
+        values = {"end_deflection": res.end_deflection, "reaction_force": res.reaction_force,
+                  "first_frequency": res.first_frequency,
                   "second_frequency": res.second_frequency, "third_frequency": res.third_frequency,
                   "volume": res.volume}
         rows.append({"kind": "peer", "series": series, "label": f"{series} h={h:g}", "point": {}, "status": "ok",
                      "seconds": secs, "memory": {"peak_mib": mem.peak_mib, "increase_mib": mem.increase_mib},
                      "sizes": {"dofs": res.dofs, "tetrahedra": res.tetrahedra, "h": res.h}, "values": values})
-        for key in ("end_deflection", *FREQUENCIES):
+        for key in ("end_deflection", "reaction_force", *FREQUENCIES):
             if values[key] is not None:
                 answers.setdefault(key, []).append(values[key])
         sizes.append(float(h))
@@ -246,7 +282,7 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
     for spec in suite.get("peers"):
         element = spec["element"]
         problem = spec.get("problem", "cantilever")
-        if problem in ("cylinder", "torus_arc"):
+        if problem in ("cylinder", "torus_arc", "squeezed_sphere"):
             row_list, ex = _cylinder_peer(suite, spec)
             rows += row_list
             extrap.update(ex)

@@ -82,6 +82,8 @@ MEASURES: dict[str, Measure] = {
                 _mechanics("tip_deflection")),
         Measure("end_deflection", "mechanics", "static deflection of a cantilever's free end face along the gravity, "
                 "area mean [m]", _mechanics("end_deflection")),
+        Measure("reaction_force", "mechanics", "static force of the moving held control points (a plate pressed "
+                "into the model) on the body along their displacement [N]", _mechanics("reaction_force")),
         Measure("first_frequency", "mechanics", "first eigenfrequency of the pinned model [Hz]",
                 _mechanics("first_frequency")),
         Measure("second_frequency", "mechanics", "second eigenfrequency of the pinned model [Hz]",
@@ -315,8 +317,8 @@ def number_or_peer(key: str, choice: Any, peer_values: dict) -> float | None:
 class PeerReference(Reference):
     """The in-run FEM peer's answers (set by the harness): for curved solids with no closed form.
 
-    Config keys name the measures it references (``end_deflection``, ``first_frequency``, ``second_frequency``,
-    ``third_frequency``, ``twist_energy``): ``"peer"``
+    Config keys name the measures it references (``end_deflection``, ``reaction_force``, ``first_frequency``,
+    ``second_frequency``, ``third_frequency``, ``twist_energy``): ``"peer"``
     (the P2 peer's Richardson extrapolation in the element size, or its finest answer) or a number.
     """
 

@@ -1,4 +1,4 @@
-"""The mechanics of a benchmark configuration: static deflection, first frequency, twist energy, steps.
+"""The mechanics of a benchmark configuration: static deflection, reaction force, frequencies, twist energy, steps.
 
 Built from the configuration's kinematic model through the same path as
 ``smem run`` (:func:`smem_core.simulation.build_system`, so the coupling,
@@ -18,6 +18,10 @@ units, materials, loads and conditions of the scene apply), timed as
   ``det(K - omega^2 M) = 0`` on the free DOFs at the rest state, from one shift-invert Lanczos solve
   (``eigsh`` about 0 with k = 3, on a dense Cholesky or sparse LU factor of K; timed ``eigen_solve``) shared
   by the three measures. The error term's mass is part of M; a cantilever's bending pair is two of them.
+- ``reaction_force`` [N]: after the scene's static solve, the force that the conditions which moved their
+  control points (a plate pressed into the model) exert on the body along their mean displacement:
+  ``sum dV/dq`` over those control points, projected on it (the generalised force conjugate to the plate's
+  translation; positive where the plate pushes along its motion). None for a scene whose integrator is not static.
 - ``twist_energy`` [J]: the potential energy after the scene's static solve
   (a prescribed end rotation, no loads), to compare with Saint-Venant
   torsion; None for a scene whose integrator is not static.
@@ -114,6 +118,11 @@ class Mechanics:
             out = dict(zip(FREQUENCIES, self._frequencies(len(FREQUENCIES))))
             for key in FREQUENCIES:  # one solve for the three measures
                 self._values[key] = out
+        elif name == "reaction_force":
+            if self.integrator is None or not self.integrator.static:
+                out = {"reaction_force": None}
+            else:
+                out = {"reaction_force": self._reaction_force(self._static_state())}
         elif name == "twist_energy":
             if self.integrator is None or not self.integrator.static:
                 out = {"twist_energy": None}
@@ -169,6 +178,20 @@ class Mechanics:
         a = kin.sample_areas()[on]
         u = (kin.sample_basis() @ (q / self.unit - q0))[on] * self.unit
         return float((a @ (u @ down)) / a.sum())
+
+    def _reaction_force(self, q: np.ndarray) -> float:
+        """The force [N] of the moved held control points on the body along their mean displacement (module docs)."""
+        sysm = self.system
+        fixed = np.asarray(sysm.fixed)
+        d = q[fixed] - sysm.q0[fixed]
+        moved = np.linalg.norm(d, axis=1) > 1e-12 * max(float(sysm.length), 1e-300)
+        if not moved.any():
+            raise SmemError("reaction_force: no held control point moves in the static solve; the measure needs a "
+                            "condition that moves its control points (e.g. prescribed_translation)")
+        direction = d[moved].mean(axis=0)
+        direction /= np.linalg.norm(direction)
+        g = sysm.potential_gradient(q.reshape(-1), 1.0).reshape(-1, 3)
+        return float(g[fixed[moved]].sum(axis=0) @ direction)
 
     def _frequencies(self, count: int) -> list[float]:
         """The ``count`` lowest eigenfrequencies [Hz], ascending (shift-invert Lanczos about 0)."""

@@ -96,7 +96,7 @@ _PEER_SCHEMA = {
     "required": ["type", "element"],
     "properties": {
         "type": {"const": "fem"},
-        "problem": {"enum": ["cantilever", "twist", "cylinder", "torus_arc"]},
+        "problem": {"enum": ["cantilever", "twist", "cylinder", "torus_arc", "squeezed_sphere"]},
         "element": {"enum": ["P1", "P2"]},
         "divisions": {"type": "array", "minItems": 1,
                       "items": {"type": "array", "items": {"type": "integer", "minimum": 1}, "minItems": 3,
@@ -106,9 +106,9 @@ _PEER_SCHEMA = {
         "modal": {"type": "boolean"},
         "extrapolate": {"type": "boolean"},
     },
-    # the box-beam problems take structured divisions, the curved solids (cylinder or tube, torus arc) element
-    # sizes (P2 only)
-    "if": {"properties": {"problem": {"enum": ["cylinder", "torus_arc"]}}, "required": ["problem"]},
+    # the box-beam problems take structured divisions, the curved solids (cylinder or tube, torus arc, squeezed
+    # truncated sphere) element sizes (P2 only)
+    "if": {"properties": {"problem": {"enum": ["cylinder", "torus_arc", "squeezed_sphere"]}}, "required": ["problem"]},
     "then": {"required": ["sizes"], "properties": {"element": {"const": "P2"}}},
     "else": {"required": ["divisions"]},
 }
