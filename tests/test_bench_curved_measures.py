@@ -156,3 +156,17 @@ def test_the_squeezed_balls_lowest_modes_are_not_the_error_terms(tmp_path, monke
         assert default[key] == pytest.approx(lighter[key], rel=1e-6)
     heavy = _mechanics(_squeezed(refine, kappa_mass=0.1)).values("first_frequency")
     assert heavy["first_frequency"] < 0.75 * default["first_frequency"]
+
+
+def test_the_dense_fallback_of_the_eigen_solve_takes_a_singular_mass():
+    # K x = lam M x with K = diag(1, 4, 9, 16, 25) and M = diag(1, 1, 1, 0, 1): the eigenvalues are 1, 4, 9, 25
+    # (and an infinite one where M is zero), the lowest three 1, 4, 9 (mathematics)
+    import numpy as np
+
+    from smem_core.bench.mechanics import _dense_lowest
+
+    K = np.diag([1.0, 4.0, 9.0, 16.0, 25.0])
+    M = np.diag([1.0, 1.0, 1.0, 0.0, 1.0])
+    assert np.sort(_dense_lowest(K, M, 3, RuntimeError("test"))) == pytest.approx([1.0, 4.0, 9.0], rel=1e-12)
+    with pytest.raises(SmemError, match="not positive definite"):
+        _dense_lowest(np.diag([1.0, -1.0, 2.0, 3.0, 4.0]), np.eye(5), 3, RuntimeError("test"))

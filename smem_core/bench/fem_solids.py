@@ -119,7 +119,7 @@ def truncated_sphere_mesh(radius: float, half_height: float, h: float):
 #: the truncated sphere's rims, where a bonded face meets the free surface, carry a stress singularity (a
 #: bonded edge, which slows P2 convergence there); the peer's mesh is graded towards them: size
 #: ``RIM_GRADING[0] h`` on the rims, growing linearly to h at ``RIM_GRADING[1]`` radii (None: uniform)
-RIM_GRADING: tuple | None = (0.25, 0.4)
+RIM_GRADING: tuple | None = (0.125, 0.3)
 
 
 def _rim_grading(half_height: float, radius: float):

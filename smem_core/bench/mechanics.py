@@ -201,13 +201,17 @@ class Mechanics:
         with self._threads():
             K = sysm.stiffness_free(q0)
             M = sysm.matrix_free(q0, 1.0, 0.0)
-            if isinstance(K, np.ndarray):  # shift-invert Lanczos on a dense Cholesky factor of K
-                factor = scipy.linalg.cho_factor(K)
-                inv = spla.LinearOperator(K.shape, matvec=lambda x: scipy.linalg.cho_solve(factor, x), dtype=float)
-                lam = spla.eigsh(K, k=count, M=M, sigma=0.0, which="LM", OPinv=inv, return_eigenvectors=False)
-            else:
-                lam = spla.eigsh(sp.csc_matrix(K), k=count, M=sp.csc_matrix(M), sigma=0.0, which="LM",
-                                 return_eigenvectors=False)
+            try:
+                if isinstance(K, np.ndarray):  # shift-invert Lanczos on a dense Cholesky factor of K
+                    factor = scipy.linalg.cho_factor(K)
+                    inv = spla.LinearOperator(K.shape, matvec=lambda x: scipy.linalg.cho_solve(factor, x),
+                                              dtype=float)
+                    lam = spla.eigsh(K, k=count, M=M, sigma=0.0, which="LM", OPinv=inv, return_eigenvectors=False)
+                else:
+                    lam = spla.eigsh(sp.csc_matrix(K), k=count, M=sp.csc_matrix(M), sigma=0.0, which="LM",
+                                     return_eigenvectors=False)
+            except (spla.ArpackNoConvergence, spla.ArpackError, np.linalg.LinAlgError) as exc:
+                lam = _dense_lowest(K, M, count, exc)
         self.measure_seconds["eigen_solve"] = time.perf_counter() - t0
         lam = np.sort(lam)
         if lam[0] <= 0:
@@ -235,6 +239,31 @@ class Mechanics:
 
     def info(self) -> dict:
         return self.integrator.info(self.system) if self.integrator is not None else {}
+
+
+#: free DOFs up to which a failed Lanczos solve is redone densely
+DENSE_EIGEN_LIMIT = 6000
+
+
+def _dense_lowest(K, M, count: int, failure: Exception) -> np.ndarray:
+    """The ``count`` lowest eigenvalues of ``K x = lam M x`` by a dense solve of ``M x = mu K x`` (its largest
+    ``mu = 1 / lam``; needs K positive definite, not M), where shift-invert Lanczos failed (``failure``): ARPACK
+    does not converge when M is nearly singular (the paper's formulation on a ball: measured)."""
+    n = K.shape[0]
+    if n > DENSE_EIGEN_LIMIT:
+        raise SmemError(f"first_frequency: the eigen solve failed ({failure}) and {n} free DOFs are too many for the "
+                        f"dense fallback (up to {DENSE_EIGEN_LIMIT})") from None
+    Kd = K if isinstance(K, np.ndarray) else K.toarray()
+    Md = M if isinstance(M, np.ndarray) else M.toarray()
+    try:
+        mu = scipy.linalg.eigh(Md, Kd, eigvals_only=True, subset_by_index=[n - count, n - 1])
+    except np.linalg.LinAlgError:
+        raise SmemError("first_frequency: the stiffness is not positive definite; the model is not held (check the "
+                        f"boundary conditions); the Lanczos solve had failed too ({failure})") from None
+    mu = mu[mu > 0]
+    if mu.size < count:
+        raise SmemError(f"first_frequency: fewer than {count} positive eigenvalues of the free system")
+    return 1.0 / mu
 
 
 def prepare(scene, kin) -> Mechanics:
