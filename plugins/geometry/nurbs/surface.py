@@ -496,17 +496,25 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         r = surf.evaluate(p[:, 0], p[:, 1]) - Xs
         return np.einsum("ij,ij->i", r, r)
 
+    def fval_derivatives(p: np.ndarray, Xs: np.ndarray) -> tuple[np.ndarray, tuple]:
+        # the full step is usually accepted: its derivatives serve the next iteration (the same f bit for bit)
+        D = surf.derivatives(p[:, 0], p[:, 1], order=2)
+        r = D[0] - Xs
+        return np.einsum("ij,ij->i", r, r), D
+
     def limit(d: np.ndarray) -> np.ndarray:  # scale the whole step (keeps its direction)
         return d * np.minimum(1.0, (half / np.maximum(np.abs(d), 1e-300)).min(axis=1))[:, None]
 
     dot = lambda a, b: np.einsum("ij,ij->i", a, b)  # noqa: E731
     x = box.project(x.copy())
     active = np.arange(X.shape[0])
+    carried = np.zeros(0, dtype=np.int64)  # rows of the active set whose derivatives come from the last full step
+    derivs: tuple = ()  # those derivatives, (len(carried), 3) each
     for _ in range(max_iter):
         if active.size == 0:
             break
         xa, Xa = x[active], X[active]
-        S, Su, Sv, Suu, Suv, Svv = surf.derivatives(xa[:, 0], xa[:, 1], order=2)
+        S, Su, Sv, Suu, Suv, Svv = _derivatives_reusing(surf, xa, carried, derivs)
         r = S - Xa
         f = dot(r, r)
         # rounding noise of f: lets a Newton step whose decrease f cannot resolve be taken
@@ -532,12 +540,13 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         # converged: the Newton step is below what the parameters resolve
         tiny = ((np.abs(step) / box.width).max(axis=1) <= 1e-13) & ~degenerate
         x[active[tiny]] = box.project(xa[tiny] + step[tiny])
-        newx, ok = _backtrack(xa, Xa, step, f, noise, g, box, fval, skip=tiny)
+        newx, ok, full, full_derivs = _backtrack(xa, Xa, step, f, noise, g, box, fval, skip=tiny,
+                                                 fval_first=fval_derivatives)
         # fallback: diagonally scaled steepest descent where the Newton direction gave no decrease
         bad = ~ok & ~tiny
         if np.any(bad):
             sd = limit(np.where(fixed[bad], 0.0, -g[bad] / np.stack([Auu[bad], Avv[bad]], 1)))
-            nx2, ok2 = _backtrack(xa[bad], Xa[bad], sd, f[bad], noise[bad], g[bad], box, fval)
+            nx2, ok2, _, _ = _backtrack(xa[bad], Xa[bad], sd, f[bad], noise[bad], g[bad], box, fval)
             newx[bad] = np.where(ok2[:, None], nx2, xa[bad])
             ok[bad] = ok2
         # a degenerate point (a pole) where neither direction helps: look around it
@@ -549,7 +558,27 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         x[active[~tiny]] = newx[~tiny]
         done = tiny | ~ok | (moved.max(axis=1) <= 1e-13)
         active = active[~done]
+        # the rows kept, renumbered in the new active set
+        kept = ~done[full]
+        carried = (np.cumsum(~done) - 1)[full[kept]]
+        derivs = full_derivs if kept.all() else tuple(a[kept] for a in full_derivs)
     return x
+
+
+def _derivatives_reusing(surf: NurbsSurface, x: np.ndarray, carried: np.ndarray, derivs: tuple) -> tuple:
+    """``surf.derivatives(x, order=2)`` at x (k, 2), with rows ``carried`` (increasing indices) known: ``derivs``."""
+    k = x.shape[0]
+    if carried.size == 0:
+        return surf.derivatives(x[:, 0], x[:, 1], order=2)
+    if carried.size == k:  # increasing and all there: 0 ... k - 1
+        return derivs
+    new = np.ones(k, dtype=bool)
+    new[carried] = False
+    out = tuple(np.empty((k,) + a.shape[1:]) for a in derivs)
+    for o, a, b in zip(out, derivs, surf.derivatives(x[new, 0], x[new, 1], order=2)):
+        o[carried] = a
+        o[new] = b
+    return out
 
 
 def _escape(surf: NurbsSurface, x: np.ndarray, X: np.ndarray, u_degenerate: np.ndarray, f: np.ndarray):
@@ -588,33 +617,43 @@ def _escape(surf: NurbsSurface, x: np.ndarray, X: np.ndarray, u_degenerate: np.n
     return best_x, best_f < f
 
 
-def _backtrack(x, X, d, f, noise, g, box: _ParamBox, fval, skip=None, max_halvings: int = 40):
+def _backtrack(x, X, d, f, noise, g, box: _ParamBox, fval, skip=None, max_halvings: int = 40, fval_first=None):
     """Armijo backtracking along the projected path ``box.project(x + t d)``.
 
     ``f`` (m,) current values, ``noise`` (m,) their rounding tolerance (granted
     to the full step only, so a converged Newton step is taken); rows in
-    ``skip`` are not searched. Returns (new x (m, 2), accepted (m,)).
+    ``skip`` are not searched. ``fval_first(p, X) -> (f, extra)``, if given,
+    evaluates the full step and returns per-row arrays ``extra`` besides.
+    Returns (new x (m, 2), accepted (m,), the rows accepted at the full step
+    (increasing indices), ``extra`` at those rows).
     """
     t = np.ones(x.shape[0])
     newx = x.copy()
     ok = np.zeros(x.shape[0], dtype=bool)
+    full = np.zeros(0, dtype=np.int64)
+    extra: tuple = ()
     search = np.abs(d).max(axis=1) > 0  # a zero direction cannot improve
     if skip is not None:
         search &= ~skip
     todo = np.flatnonzero(search)
-    for _ in range(max_halvings):
+    for i in range(max_halvings):
         # stop where the trial step no longer changes the parameters
         todo = todo[np.abs(t[todo, None] * d[todo]).max(axis=1) > 1e-16 * np.abs(x[todo]).max(axis=1)]
         if todo.size == 0:
             break
         trial = box.project(x[todo] + t[todo, None] * d[todo])
         disp = box.diff(trial, x[todo])
-        ft = fval(trial, X[todo])
+        if i == 0 and fval_first is not None:
+            ft, first = fval_first(trial, X[todo])
+        else:
+            ft, first = fval(trial, X[todo]), None
         slope = np.minimum(np.einsum("ij,ij->i", g[todo], disp), 0.0)
         allow = np.where(t[todo] == 1.0, noise[todo], 0.0)
         acc = (ft <= f[todo] + allow + 1e-4 * slope) & (np.abs(disp).max(axis=1) > 0)
         newx[todo[acc]] = trial[acc]
         ok[todo[acc]] = True
+        if first is not None:
+            full, extra = todo[acc], tuple(a[acc] for a in first)
         todo = todo[~acc]
         t[todo] *= 0.5
-    return newx, ok
+    return newx, ok, full, extra
