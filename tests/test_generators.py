@@ -217,6 +217,22 @@ def test_closest_points_on_a_polar_sector_reach_the_pole_or_the_exact_foot():
         assert np.allclose(Y, expect, rtol=0, atol=1e-10 * R)
 
 
+def test_closest_points_held_at_a_pole_keep_the_seed_azimuth():
+    # seeded on the pole (u = 0) of a polar sector, points whose closest point is the pole (see above) are
+    # held on u = 0, where v does not move the point: the pole is returned with the seed's v unchanged
+    # (Newton does not wander along the degenerate parameter)
+    sector = gen.sphere(R, C).parts[0].split(6, 6)[0]
+    rng = np.random.default_rng(8)
+    m = 100
+    psi = np.radians(rng.uniform(152.0, 268.0, m))
+    rho, z = rng.uniform(0.01 * R, R, m), rng.uniform(0.2 * R, 2.0 * R, m)
+    X = C + np.stack([rho * np.cos(psi), rho * np.sin(psi), z], 1)
+    seeds = np.stack([np.zeros(m), rng.uniform(0.0, 1 / 6, m)], 1)
+    Y, uv = sector.closest_points(X, seeds=seeds)
+    assert np.allclose(Y, C + [0.0, 0.0, R], rtol=0, atol=1e-12 * R)
+    assert np.array_equal(uv, seeds)
+
+
 def test_closest_points_on_torus_along_exact_normal():
     # tube centre q(t) = c + R (cos t, sin t, 0); X = q + (a + d) n with -a < d has the foot q + a n
     rng = np.random.default_rng(4)

@@ -540,10 +540,15 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         # converged: the Newton step is below what the parameters resolve
         tiny = ((np.abs(step) / box.width).max(axis=1) <= 1e-13) & ~degenerate
         x[active[tiny]] = box.project(xa[tiny] + step[tiny])
-        newx, ok, full, full_derivs = _backtrack(xa, Xa, step, f, noise, g, box, fval, skip=tiny,
+        # a pole held on a bound: the one free parameter does not move the point (its tangent vanishes), so
+        # steps in it would only wander within the rounding allowance; the escape below runs at once
+        nu, nv = np.linalg.norm(Su, axis=1), np.linalg.norm(Sv, axis=1)
+        pole = ((fixed[:, 0] & ~fixed[:, 1] & (nv <= _DEGENERATE * nu))
+                | (fixed[:, 1] & ~fixed[:, 0] & (nu <= _DEGENERATE * nv)))
+        newx, ok, full, full_derivs = _backtrack(xa, Xa, step, f, noise, g, box, fval, skip=tiny | pole,
                                                  fval_first=fval_derivatives)
         # fallback: diagonally scaled steepest descent where the Newton direction gave no decrease
-        bad = ~ok & ~tiny
+        bad = ~ok & ~tiny & ~pole
         if np.any(bad):
             sd = limit(np.where(fixed[bad], 0.0, -g[bad] / np.stack([Auu[bad], Avv[bad]], 1)))
             nx2, ok2, _, _ = _backtrack(xa[bad], Xa[bad], sd, f[bad], noise[bad], g[bad], box, fval)
@@ -552,7 +557,7 @@ def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: 
         # a degenerate point (a pole) where neither direction helps: look around it
         stuck = ~ok & ~tiny & degenerate
         if np.any(stuck):
-            u_deg = np.linalg.norm(Su[stuck], axis=1) < np.linalg.norm(Sv[stuck], axis=1)
+            u_deg = nu[stuck] < nv[stuck]
             newx[stuck], ok[stuck] = _escape(surf, xa[stuck], Xa[stuck], u_deg, f[stuck] - noise[stuck])
         moved = np.abs(box.diff(newx, xa)) / box.width
         x[active[~tiny]] = newx[~tiny]
