@@ -193,6 +193,13 @@ def test_closest_points_on_sphere_along_exact_normal():
     assert np.allclose(p.evaluate(uv[:, 0], uv[:, 1]), Y, atol=1e-14)
 
 
+def _behind_the_pole(rng, m: int) -> np.ndarray:
+    """(m, 3) points whose closest point on the polar sector below is its pole: azimuth in [152, 268] deg, z > 0."""
+    psi = np.radians(rng.uniform(152.0, 268.0, m))
+    rho, z = rng.uniform(0.01 * R, R, m), rng.uniform(0.2 * R, 2.0 * R, m)
+    return C + np.stack([rho * np.cos(psi), rho * np.sin(psi), z], 1)
+
+
 def test_closest_points_on_a_polar_sector_reach_the_pole_or_the_exact_foot():
     # the sector u in [0, 1/6] (polar angle up to theta_0 from the pole), v in [0, 1/6] (azimuth 0..60 deg).
     # On each meridian of azimuth phi, |X - S|^2 = const - 2 R (sin(theta) a + cos(theta) z) with
@@ -202,9 +209,7 @@ def test_closest_points_on_a_polar_sector_reach_the_pole_or_the_exact_foot():
     sector = gen.sphere(R, C).parts[0].split(6, 6)[0]
     rng = np.random.default_rng(6)
     m = 200
-    psi = np.radians(rng.uniform(152.0, 268.0, m))
-    rho, z = rng.uniform(0.01 * R, R, m), rng.uniform(0.2 * R, 2.0 * R, m)
-    behind = C + np.stack([rho * np.cos(psi), rho * np.sin(psi), z], 1)
+    behind = _behind_the_pole(rng, m)
     theta_0 = np.arccos((sector.evaluate(1 / 6, 1 / 12)[0] - C)[2] / R)
     theta, phi = rng.uniform(0.05, 0.95, m) * theta_0, np.radians(rng.uniform(3.0, 57.0, m))
     n = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], 1)
@@ -224,9 +229,7 @@ def test_closest_points_held_at_a_pole_keep_the_seed_azimuth():
     sector = gen.sphere(R, C).parts[0].split(6, 6)[0]
     rng = np.random.default_rng(8)
     m = 100
-    psi = np.radians(rng.uniform(152.0, 268.0, m))
-    rho, z = rng.uniform(0.01 * R, R, m), rng.uniform(0.2 * R, 2.0 * R, m)
-    X = C + np.stack([rho * np.cos(psi), rho * np.sin(psi), z], 1)
+    X = _behind_the_pole(rng, m)
     seeds = np.stack([np.zeros(m), rng.uniform(0.0, 1 / 6, m)], 1)
     Y, uv = sector.closest_points(X, seeds=seeds)
     assert np.allclose(Y, C + [0.0, 0.0, R], rtol=0, atol=1e-12 * R)

@@ -40,8 +40,8 @@ class PrescribedTranslation(BoundaryCondition):
         total = self.config["total_distance"]
         d = v * float(t)
         speed = float(np.linalg.norm(v))
-        if total is not None and speed > 0.0 and speed * abs(float(t)) >= float(total):
-            return v / speed * float(total) * np.sign(float(t)), np.zeros(3)
+        if total is not None and speed > 0.0 and speed * float(t) >= float(total):
+            return v / speed * float(total), np.zeros(3)
         return d, v
 
     def motion(self, rest, unit, where):

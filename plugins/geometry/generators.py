@@ -78,6 +78,13 @@ def torus(major: float = 1.0, minor: float = 0.25, center=(0.0, 0.0, 0.0)) -> Mo
     return Model(parts=[_revolve(profile, _CIRCLE_W, _CIRCLE_KNOTS, 2, c, "torus")], source="generator:torus")
 
 
+def _disk_profiles(rim: float, top: float, bottom: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(r, z)`` profiles of two flat disk caps of radius ``rim`` at heights ``top`` (centre -> rim: normal +z)
+    and ``bottom`` (rim -> centre: normal -z), to be revolved (the edge at the centre collapses)."""
+    return (np.array([[0.0, top], [0.5 * rim, top], [rim, top]]),
+            np.array([[rim, bottom], [0.5 * rim, bottom], [0.0, bottom]]))
+
+
 def cylinder(radius: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -> Model:
     """A closed cylinder along z, centred at ``center``: three rational biquadratic parts.
 
@@ -92,8 +99,7 @@ def cylinder(radius: float = 0.5, height: float = 1.0, center=(0.0, 0.0, 0.0)) -
     knots = np.array([0, 0, 0, 1, 1, 1], dtype=float)
     top, bot = 0.5 * h, -0.5 * h
     lateral = np.array([[R, top], [R, 0.0], [R, bot]])
-    cap_top = np.array([[0.0, top], [0.5 * R, top], [R, top]])  # centre -> rim: normal +z
-    cap_bot = np.array([[R, bot], [0.5 * R, bot], [0.0, bot]])  # rim -> centre: normal -z
+    cap_top, cap_bot = _disk_profiles(R, top, bot)
     parts = [
         _revolve(lateral, w, knots, 2, c, "lateral"),
         _revolve(cap_top, w, knots, 2, c, "cap_top"),
@@ -121,8 +127,7 @@ def truncated_sphere(radius: float = 0.5, half_height: float = 0.3, center=(0.0,
     cos_a = rim / R
     knots = np.array([0, 0, 0, 1, 1, 1], dtype=float)
     zone = np.array([[rim, h], [R / cos_a, 0.0], [rim, -h]])  # top rim -> bottom rim: faces outward
-    cap_top = np.array([[0.0, h], [0.5 * rim, h], [rim, h]])
-    cap_bot = np.array([[rim, -h], [0.5 * rim, -h], [0.0, -h]])
+    cap_top, cap_bot = _disk_profiles(rim, h, -h)
     parts = [
         _revolve(zone, np.array([1.0, cos_a, 1.0]), knots, 2, c, "zone"),
         _revolve(cap_top, np.ones(3), knots, 2, c, "cap_top"),

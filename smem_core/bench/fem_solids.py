@@ -169,6 +169,37 @@ def _volume(mesh) -> float:
         skfem.Basis(mesh, skfem.ElementTetP1(), intorder=4)))
 
 
+def _p2_basis(mesh, sec: dict):
+    """The P2 vector element and its basis on ``mesh`` (time added to ``sec["mesh"]``)."""
+    _, _, skfem = _libs()
+    t0 = time.perf_counter()
+    vec = skfem.ElementVector(skfem.ElementTetP2())
+    # the mapping is quadratic, so the integrands are rational: order 4 is exact for the straight tets and
+    # converges with h on the curved ones
+    basis = skfem.Basis(mesh, vec, intorder=4)
+    sec["mesh"] += time.perf_counter() - t0
+    return vec, basis
+
+
+def _stiffness(basis, youngs_modulus: float, poisson_ratio: float):
+    """The linear-elastic stiffness (CSR) on ``basis``."""
+    _, _, skfem = _libs()
+    from skfem.models.elasticity import lame_parameters, linear_elasticity
+
+    return skfem.asm(linear_elasticity(*lame_parameters(youngs_modulus, poisson_ratio)), basis).tocsr()
+
+
+def _factor_solve(Kf, rhs: np.ndarray, sec: dict):
+    """``(lu, x)``: the factor of the free stiffness and ``Kf x = rhs`` (timed ``factor``, ``static_solve``)."""
+    t0 = time.perf_counter()
+    lu = fem_peer.factor(Kf)
+    sec["factor"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    x = lu.solve(rhs)
+    sec["static_solve"] = time.perf_counter() - t0
+    return lu, x
+
+
 def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: float, poisson_ratio: float,
            density: float, h: float, modal: bool, mesh_seconds: float) -> SolidResult:
     """P2 solve on ``mesh``: clamped where ``clamped_at(x)`` (x: (3, n) points) holds, loaded by the gravity
@@ -176,19 +207,13 @@ def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: f
     the gravity's direction."""
     _, _, skfem = _libs()
     from skfem.helpers import dot
-    from skfem.models.elasticity import lame_parameters, linear_elasticity
 
     sec: dict[str, float] = {"mesh": mesh_seconds}
-    t0 = time.perf_counter()
-    vec = skfem.ElementVector(skfem.ElementTetP2())
-    # the mapping is quadratic, so the integrands are rational: order 4 is exact for the straight tets and
-    # converges with h on the curved ones
-    basis = skfem.Basis(mesh, vec, intorder=4)
-    sec["mesh"] += time.perf_counter() - t0
+    vec, basis = _p2_basis(mesh, sec)
     g = np.asarray(gravity, dtype=float)
 
     t0 = time.perf_counter()
-    K = skfem.asm(linear_elasticity(*lame_parameters(youngs_modulus, poisson_ratio)), basis)
+    K = _stiffness(basis, youngs_modulus, poisson_ratio)
 
     @skfem.LinearForm
     def weight(v, w):
@@ -199,14 +224,8 @@ def _solve(mesh, clamped_at, free_end_at, gravity: np.ndarray, youngs_modulus: f
     free = basis.complement_dofs(clamped)
     Kf = K[free][:, free].tocsc()
     sec["assembly"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    lu = fem_peer.factor(Kf)
-    sec["factor"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     u = np.zeros(K.shape[0])
-    u[free] = lu.solve(f[free])
-    sec["static_solve"] = time.perf_counter() - t0
+    lu, u[free] = _factor_solve(Kf, f[free], sec)
 
     down = g / np.linalg.norm(g)
     facets = mesh.facets_satisfying(free_end_at)
@@ -263,18 +282,12 @@ def solve_squeezed_sphere(radius: float, half_height: float, displacement, young
     P2 tetrahedra of size ``h``. ``reaction_force`` [N]: the top face's nodal reactions ``K u`` summed and
     projected on the displacement's direction (which equals ``2 W / |displacement|``, W the strain energy, by
     Clapeyron's theorem); the frequencies: both faces held. See the module docstring."""
-    _, _, skfem = _libs()
-    from skfem.models.elasticity import lame_parameters, linear_elasticity
-
     t0 = time.perf_counter()
     mesh = truncated_sphere_mesh(radius, half_height, h)
     sec: dict[str, float] = {"mesh": time.perf_counter() - t0}
+    _, basis = _p2_basis(mesh, sec)
     t0 = time.perf_counter()
-    vec = skfem.ElementVector(skfem.ElementTetP2())
-    basis = skfem.Basis(mesh, vec, intorder=4)  # quadratic mapping: see _solve
-    sec["mesh"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    K = skfem.asm(linear_elasticity(*lame_parameters(youngs_modulus, poisson_ratio)), basis).tocsr()
+    K = _stiffness(basis, youngs_modulus, poisson_ratio)
     tol = 1e-9 * radius
     bottom = basis.get_dofs(lambda x: x[2] < -half_height + tol)
     top = basis.get_dofs(lambda x: x[2] > half_height - tol)
@@ -286,12 +299,7 @@ def solve_squeezed_sphere(radius: float, half_height: float, displacement, young
     free = basis.complement_dofs(held)
     Kf = K[free][:, free].tocsc()
     sec["assembly"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    lu = fem_peer.factor(Kf)
-    sec["factor"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    u[free] = lu.solve(-(K[free][:, held] @ u[held]))
-    sec["static_solve"] = time.perf_counter() - t0
+    lu, u[free] = _factor_solve(Kf, -(K[free][:, held] @ u[held]), sec)
     r = K @ u
     on_top = top.all()
     force = float(r[on_top] @ u[on_top]) / float(np.linalg.norm(d))

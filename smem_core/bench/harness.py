@@ -190,7 +190,7 @@ def _squeeze_displacement(suite: Suite, sc) -> np.ndarray:
     return np.asarray(stage.displacement(1.0)[0], dtype=float) * LENGTH_UNITS[sc.get("length_unit")]
 
 
-def _cylinder_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
+def _curved_peer(suite: Suite, spec: dict) -> tuple[list[dict], dict]:
     """P2 tetrahedra on curved gmsh meshes of the base scene's cylinder, tube, torus arc or squeezed truncated
     sphere (:mod:`.fem_solids`), one row per element size ``spec["sizes"]`` [m], and the Richardson extrapolation
     of each answer in the size."""
@@ -283,7 +283,7 @@ def run_peers(suite: Suite, reference, *, repeats_default: int = 1) -> tuple[lis
         element = spec["element"]
         problem = spec.get("problem", "cantilever")
         if problem in ("cylinder", "torus_arc", "squeezed_sphere"):
-            row_list, ex = _cylinder_peer(suite, spec)
+            row_list, ex = _curved_peer(suite, spec)
             rows += row_list
             extrap.update(ex)
             continue
