@@ -120,8 +120,16 @@ SECTIONS: dict[str, dict[str, Param]] = {
             default=FORMULATIONS[DEFAULT]["coupling.error"], choices=("blend", "own", "kernel"),
         ),
         "kappa_held": Param(
-            "number", "with error = own: the held parts' term gamma_D = kappa_held E / l_p (l_p: the part's size)",
+            "number", "with error = own or kernel: the held parts' term gamma_D = kappa_held E / l_p (l_p: the "
+            "part's size); a penalty that acts as a constraint from 1e4 on with held = moments",
             default=1e4, exclusive_minimum=0,
+        ),
+        "held": Param(
+            "string", "with error = own or kernel: what the held parts' term compares, the blended map against "
+            "the prescribed surface: moments (its mismatch's moments up to the fit order on each held part; "
+            "does not lock) or samples (the mismatch at every sample: locks as kappa_held grows); "
+            "docs/convergence.md",
+            default="moments", choices=("moments", "samples"),
         ),
     },
     "kinematics": {

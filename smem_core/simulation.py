@@ -280,7 +280,7 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
             disc, loads=sc.stages("loads"),
             kappa=float(coupling["kappa"]), kappa_mass=None if coupling["kappa_mass"] is None else float(coupling["kappa_mass"]),
             length=coupling["length"], error=coupling["error"],
-            kappa_held=float(coupling["kappa_held"]),
+            kappa_held=float(coupling["kappa_held"]), held=str(coupling["held"]),
             terms=sc.stages("terms"), load_model=lambda: load_model(sc, origin), base_dir=str(sc.base_dir),
             **per_body,
         )

@@ -119,7 +119,7 @@ class MechanicalSystem:
     @classmethod
     def build(cls, disc: Discretisation, materials: Sequence, loads: Sequence = (), conditions: Sequence = (), *,
               kappa: float = KAPPA, kappa_mass: float | None = None, length: float | None = None,
-              error: str = "blend", kappa_held: float = 1e4,
+              error: str = "blend", kappa_held: float = 1e4, held: str = "moments",
               where: dict | None = None, terms: Sequence = (),
               load_model=None, base_dir: str | None = None, initial_velocity=None,
               initial_angular_velocity=None, bodies: Sequence[BodySetup] | None = None) -> "MechanicalSystem":
@@ -242,20 +242,26 @@ class MechanicalSystem:
         a = dm.sample_areas
         sp_part = dm.sample_parts
         if error in ("own", "kernel"):
-            from ..kinematics.coupling import (gamma_matrix, held_parts, kernel_basis, kernel_complement,
-                                               part_diagonals)
+            from ..kinematics.coupling import (gamma_matrix, held_moment_matrix, held_parts, kernel_basis,
+                                               kernel_complement, part_diagonals)
 
-            held = held_parts(dm.part_offsets, fixed)
+            held_mask = held_parts(dm.part_offsets, fixed)
             gamma_held = float(kappa_held) * E_part / part_diagonals(dm.q0, dm.part_offsets)
+            zero = np.zeros_like(gamma)
+            if held == "moments":
+                A_held = held_moment_matrix(dm.Sq, dm.J, a, dm.sample_points, sp_part, gamma_held, held_mask,
+                                            dm.order)
+            elif held == "samples":
+                A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held_mask)
+            else:
+                raise SmemError(f"{where['coupling']}.held: {held!r} is not one of 'moments', 'samples'")
             D = sp.csr_matrix(dm.So - dm.J)
             if error == "own":
-                E_gamma = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, gamma_held, held)
+                E_gamma = sp.csr_matrix(gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held_mask) + A_held)
                 E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
             else:
-                zero = np.zeros_like(gamma)
-                A_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held)
-                A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held)
-                M_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, mu, zero, held)
+                A_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held_mask)
+                M_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, mu, zero, held_mask)
                 if not disc.bodies:
                     # one SVD for both the stiffness and the mass term, over the free control points: a kernel
                     # motion that needs a pinned point is not one a solve can use (with it the answer moved with kappa)

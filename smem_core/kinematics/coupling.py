@@ -96,6 +96,60 @@ def gamma_matrix(So: sp.csr_matrix, Sq: sp.csr_matrix, J: sp.csr_matrix, areas: 
     return sp.csr_matrix(out)
 
 
+def polynomial_basis(points: np.ndarray, degree: int, tolerance: float = 1e-9) -> np.ndarray:
+    """(S, m) orthonormal basis (in the plain sum over the rows) of the polynomials of total degree at most
+    ``degree`` in 3-D, restricted to ``points`` (S, 3): monomials of the centred and scaled coordinates,
+    orthonormalised by an SVD that drops the directions they do not span there (on a flat part the normal
+    coordinate and its powers: 6 of the 10 quadratics are left). Scaled and centred, so the basis is the same
+    for the part moved, turned or scaled."""
+    X = np.asarray(points, dtype=float)
+    X = X - X.mean(axis=0)
+    scale = float(np.abs(X).max())
+    X = X / (scale if scale > 0 else 1.0)
+    cols = [np.ones(X.shape[0])]
+    for d in range(1, int(degree) + 1):
+        for i in range(d + 1):
+            for j in range(d - i + 1):
+                cols.append(X[:, 0] ** (d - i - j) * X[:, 1] ** i * X[:, 2] ** j)
+    U, s, _ = np.linalg.svd(np.stack(cols, axis=1), full_matrices=False)
+    return U[:, s > tolerance * s[0]]
+
+
+def held_moment_matrix(Sq: sp.csr_matrix, J: sp.csr_matrix, areas: np.ndarray, sample_points: np.ndarray,
+                       sample_parts: np.ndarray, gamma_held: np.ndarray, held: np.ndarray,
+                       degree: int) -> sp.csr_matrix:
+    """Scalar (N, N) held parts' term on the moments of the mismatch: ``sum_p gamma_p |P_p D_p q|^2_a`` with
+    ``D = Sq - J`` (the blended map against the prescribed surface at the part's samples) and ``P_p`` the
+    area-weighted L2 projection onto the polynomials of total degree ``degree`` (the fit order) on the part.
+
+    Every sample's mismatch (:func:`gamma_matrix`'s held term) asks each part that blends at a held face to
+    follow the prescribed motion over its whole support, which locks as the penalty grows: on a ball bonded to
+    two plates (35 % of its surface held) the force moved from +5.6 % to +15 % over kappa_held = 1e2 ... 1e6.
+    Held on the moments up to the fit order (what one part's polynomial can express), the clamp is saturated
+    from kappa_held = 1e4 on (0.02 % to 1e6) and no longer locks (+1.8 % at 882 DOFs); degree 1 is too weak
+    (-6.3 %), degree 3 stiffer (+2.6 %), docs/convergence.md.
+
+    Sq, J: (S, N); areas (S,); sample_points (S, 3) [unit]; sample_parts (S,); gamma_held (P,); held (P,) bool.
+    """
+    held = np.asarray(held, dtype=bool)
+    N = J.shape[1]
+    out = sp.csr_matrix((N, N))
+    D = sp.csr_matrix(Sq - J)
+    for p in np.flatnonzero(held & (np.asarray(gamma_held) > 0)):
+        idx = np.flatnonzero(sample_parts == p)
+        if idx.size == 0:
+            continue
+        root = np.sqrt(areas[idx])
+        B = polynomial_basis(sample_points[idx], degree)  # orthonormal in the plain sum ...
+        # ... so orthonormalise again in the area-weighted one: the columns of root * B span the same space
+        U, s, _ = np.linalg.svd(root[:, None] * B, full_matrices=False)
+        U = U[:, s > 1e-9 * s[0]]
+        R = sp.csr_matrix(U.T) @ sp.diags(root) @ D[idx]  # (m, N): moments of the mismatch
+        R = sp.csr_matrix(R)
+        out = out + float(gamma_held[p]) * sp.csr_matrix(R.T @ R)
+    return sp.csr_matrix(out)
+
+
 #: a kernel direction of Pi is one whose singular value is below this fraction of the largest
 KERNEL_TOLERANCE = 1e-10
 
