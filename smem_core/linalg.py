@@ -168,18 +168,33 @@ def factorize_cheapest(assemble, b: np.ndarray | None = None, *, solves_per_fact
     Dense is tried up to :data:`DENSE_MAX` unknowns; sparse where at most :data:`SPARSE_TRIAL_FILL` of the
     matrix is stored (a fuller one fills its factor almost completely: measured here, a 3,447-unknown
     stiffness 40 % full took SuperLU 2.7 s against LAPACK's 0.5 s, and solved 1.8 times slower). Where only
-    one is tried it is kept untimed against the other. Returns ``(factorisation, record)``; the record
+    one is tried it is kept untimed against the other. With b given and at most :data:`DENSE_MAX` unknowns the
+    dense matrix is assembled first and the fill is its count of non-zeros, so a matrix too full for the
+    sparse trial is assembled once. Returns ``(factorisation, record)``; the record
     (for the integrators' info) names the ``chosen`` format and per format its times or why it was skipped.
     """
     record: dict = {"solves_per_factorization": float(solves_per_factorization)}
     trials: dict = {}
-    t0 = time.perf_counter()
-    S = assemble("sparse")
-    t_sparse_assembly = time.perf_counter() - t0
-    n = S.shape[0]
+    built: dict = {}  # fmt -> (matrix, assembly seconds)
+
+    def build(fmt):
+        t0 = time.perf_counter()
+        A = assemble(fmt)
+        built[fmt] = (A, time.perf_counter() - t0)
+        return A
+
+    n = None if b is None else np.asarray(b).shape[0]
+    if n is not None and n <= DENSE_MAX:
+        # the dense matrix first: its fill is a count of its non-zeros, and one too full for the sparse trial
+        # is never assembled sparsely (a 72-part model's stiffness, 71 % full, took a minute per assembly)
+        fill = float(np.count_nonzero(build("dense"))) / n ** 2 if n else 0.0
+        if fill <= SPARSE_TRIAL_FILL:
+            fill = density(build("sparse"))
+    else:
+        n = build("sparse").shape[0]
+        fill = density(built["sparse"][0])
     b = np.ones(n) if b is None else np.asarray(b, dtype=float)
-    fill = density(S) if sp.issparse(S) else 1.0
-    if not sp.issparse(S) or fill > SPARSE_TRIAL_FILL:
+    if fill > SPARSE_TRIAL_FILL:  # (an array from assemble("sparse") has fill 1)
         record["sparse"] = {"skipped": f"{100 * fill:.1f} % of the matrix stored (at most "
                                       f"{100 * SPARSE_TRIAL_FILL:.0f} % is tried)", "fill": fill}
     if n > DENSE_MAX:
@@ -188,12 +203,9 @@ def factorize_cheapest(assemble, b: np.ndarray | None = None, *, solves_per_fact
     if not candidates:
         candidates = ["sparse"]
     for fmt in candidates:
-        if fmt == "sparse":
-            A, t_asm = S, t_sparse_assembly
-        else:
-            t0 = time.perf_counter()
-            A = assemble("dense")
-            t_asm = time.perf_counter() - t0
+        if fmt not in built:
+            build(fmt)
+        A, t_asm = built.pop(fmt)
         t0 = time.perf_counter()
         f = factorize(A, spd=spd, method=fmt, what=what)
         t_fac = time.perf_counter() - t0

@@ -153,6 +153,17 @@ def test_a_large_sparse_matrix_takes_the_sparse_path_and_a_small_full_one_the_de
     f, rec = factorize_cheapest(lambda fmt: D if fmt == "sparse" else D.toarray(), None,
                                 solves_per_factorization=30)
     assert rec["chosen"] == "dense" and "skipped" in rec["sparse"] and f.kind == "dense_cholesky"
+    # with a right-hand side the dense matrix comes first, and one too full for the sparse trial (a band of
+    # 199 on each side of 200 unknowns: all stored) is never assembled sparsely
+    asked.clear()
+
+    def assemble_full(fmt):
+        asked.append(fmt)
+        return D if fmt == "sparse" else D.toarray()
+
+    f, rec = factorize_cheapest(assemble_full, np.ones(200), solves_per_factorization=30)
+    assert asked == ["dense"] and rec["chosen"] == "dense" and rec["sparse"]["fill"] == 1.0
+    np.testing.assert_allclose(D @ f.solve(np.ones(200)), np.ones(200), atol=1e-10)
 
 
 @pytest.mark.parametrize("material", ["linear", "neohookean"])
