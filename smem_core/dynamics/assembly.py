@@ -17,6 +17,11 @@ matrix product per group, ``(s, 3m) @ (3m, 6s)``. The blocks ``K^{ce}`` are
 added into dense (n, n) arrays over the free control points and interleaved
 into the (3n, 3n) matrix once. ``K^{ec} = (K^{ce})^T`` because ``A`` is
 symmetric.
+
+Since the gradient operator is ``G Pi`` (G on the fits' n_z coefficients), the
+same sums can run on G's coefficient stencils, ``H^{ce}`` (n_z, n_z), mapped once
+to ``K^{ce} = Pi_f^T H^{ce} Pi_f``; where the fits have fewer coefficients than
+the control points they read, that is far fewer products and block entries.
 """
 from __future__ import annotations
 
@@ -41,42 +46,59 @@ class StencilAssembler:
 
     Dq: (3k, N) scalar gradient operator (row ``d k + i``: d/dX_d at point i);
     free: (n,) indices of the free control points (columns of the result, in this order).
+    With ``Pi`` (n_z, N), the fits' operator, Dq is instead G (3k, n_z) on the fits' coefficients (the
+    gradient operator is ``G Pi``): the groups are then those of the coefficient stencils, the blocks are
+    summed over the n_z coefficients and mapped once, ``K^{ce} = Pi_f^T H^{ce} Pi_f`` with
+    ``Pi_f = Pi[:, free]`` (on the 72-part creature a point's coefficient stencil is a third of its
+    control-point stencil: 9 times fewer products). :meth:`cheaper` picks the cheaper of the two.
     Constructing precomputes the groups and their dense operators (constant).
     """
 
-    def __init__(self, Dq: sp.csr_matrix, free: np.ndarray):
+    def __init__(self, Dq: sp.csr_matrix, free: np.ndarray, Pi: sp.spmatrix | None = None):
         Dq = sp.csr_matrix(Dq)
-        N = Dq.shape[1]
         k = Dq.shape[0] // 3
-        self.k, self.N = k, N
+        self.k = k
         self.free = np.asarray(free, dtype=np.int64)
         self.n = int(self.free.size)
-        local = np.full(N, -1, dtype=np.int64)
-        local[self.free] = np.arange(self.n)
-        # per point: the free control points its F depends on
-        S = (abs(Dq[:k]) + abs(Dq[k:2 * k]) + abs(Dq[2 * k:])).tocsr()
-        S.sort_indices()
-        keys: dict[bytes, list[int]] = {}
-        for i in range(k):
-            cols = local[S.indices[S.indptr[i]:S.indptr[i + 1]]]
-            cols = cols[cols >= 0]
-            if cols.size:
-                keys.setdefault(cols.tobytes(), []).append(i)
-        D3 = [sp.csr_matrix(Dq[d * k:(d + 1) * k][:, self.free]) for d in range(3)]
-        self.groups = []
-        for key, pts in keys.items():
-            cols = np.frombuffer(key, dtype=np.int64).copy()
-            pts = np.asarray(pts, dtype=np.int64)
-            g = np.stack([D3[d][pts][:, cols].toarray() for d in range(3)], axis=1)  # (m, 3, s)
-            self.groups.append((pts, cols, np.ascontiguousarray(g)))
+        if Pi is None:
+            self.N = Dq.shape[1]
+            self.columns = self.free  # the groups' columns: the free control points
+            self.Pi_free = None
+        else:
+            Pi = sp.csr_matrix(Pi, dtype=float)
+            if Pi.shape[0] != Dq.shape[1]:
+                raise ValueError(f"G has {Dq.shape[1]} columns but Pi {Pi.shape[0]} rows")
+            self.N = Pi.shape[1]
+            self.columns = np.arange(Dq.shape[1])  # every coefficient
+            self.Pi_free = sp.csr_matrix(Pi[:, self.free])
+            self._PiT_free = self.Pi_free.T.tocsr()
+        self.groups = _groups(Dq, k, self.columns, Dq.shape[1])
         self.flops = int(sum(36 * len(p) * len(c) ** 2 for p, c, _ in self.groups))
+        if self.Pi_free is not None:
+            self.flops += 12 * self.Pi_free.nnz * (self.Pi_free.shape[0] + self.n)  # the six mappings
+
+    @classmethod
+    def cheaper(cls, G: sp.csr_matrix, Pi: sp.spmatrix, free: np.ndarray, Dq) -> "StencilAssembler":
+        """The assembler on the coefficients (G, Pi) unless the one on the control points needs fewer
+        products; ``Dq()`` gives ``G Pi`` (3k, N), formed only then. The control-point stencil of a point is
+        the free control points its coefficients' rows of Pi reach."""
+        on_coefficients = cls(G, free, Pi)
+        reach = on_coefficients.Pi_free
+        flops = 0
+        for pts, cols, _ in on_coefficients.groups:
+            s = np.unique(reach[cols].indices).size
+            flops += 36 * len(pts) * s * s
+        if flops < on_coefficients.flops:
+            return cls(Dq(), free)
+        return on_coefficients
 
     @property
     def n_groups(self) -> int:
         return len(self.groups)
 
     def _pair_blocks(self, A: np.ndarray) -> np.ndarray:
-        """(6, n * n) the flattened (n, n) blocks ``K^{ce}`` for the six pairs ``c <= e`` (see the module docs).
+        """(6, C * C) the flattened (C, C) blocks ``K^{ce}`` (C = n) or ``H^{ce}`` (C = n_z, with Pi) for the six
+        pairs ``c <= e`` (see the module docs).
 
         The groups' (s, s) blocks are gathered and summed into place by one bincount per pair, in chunks of at
         most :data:`CHUNK_BYTES`: holding every group's blocks at once took sum_g 6 s_g^2 doubles (24 GB on a
@@ -85,7 +107,7 @@ class StencilAssembler:
         A5 = np.asarray(A, dtype=float).reshape(-1, 3, 3, 3, 3)
         ci = np.array([c for c, _ in _PAIRS])
         ei = np.array([e for _, e in _PAIRS])
-        n = self.n
+        n = self.columns.size
         out = np.zeros((6, n * n))
         pieces, targets, held = [], [], 0
 
@@ -112,6 +134,19 @@ class StencilAssembler:
         flush()
         return out
 
+    def _free_blocks(self, A: np.ndarray) -> np.ndarray:
+        """(6, n, n) the blocks ``K^{ce}`` over the free control points (mapped by ``Pi_f`` where the groups
+        are on the coefficients)."""
+        n = self.n
+        if self.Pi_free is None:
+            return self._pair_blocks(A).reshape(6, n, n)
+        nz = self.columns.size
+        H = self._pair_blocks(A).reshape(6, nz, nz)
+        out = np.empty((6, n, n))
+        for p in range(6):
+            out[p] = np.asarray(self._PiT_free @ (self._PiT_free @ H[p]).T).T  # Pi_f^T H Pi_f
+        return out
+
     def assemble_sparse(self, A: np.ndarray) -> sp.csr_matrix:
         """The same matrix as :meth:`assemble` in CSR form, (3n, 3n).
 
@@ -120,7 +155,7 @@ class StencilAssembler:
         densely but whose control points fit ``n^2`` doubles (see :data:`SPARSE_DENSE_BLOCK_LIMIT`).
         """
         n = self.n
-        blocks = self._pair_blocks(A)
+        blocks = self._free_blocks(A).reshape(6, n * n)
         rows, cols, data = [], [], []
         for p, (c, e) in enumerate(_PAIRS):
             block = blocks[p]
@@ -145,10 +180,33 @@ class StencilAssembler:
         (``A[k, 3c + d, 3e + f]``).
         """
         n = self.n
-        blocks = self._pair_blocks(A).reshape(6, n, n)
+        blocks = self._free_blocks(A)
         K = np.empty((n, 3, n, 3))
         for p, (c, e) in enumerate(_PAIRS):
             K[:, c, :, e] = blocks[p]
             if c != e:
                 K[:, e, :, c] = blocks[p].T
         return K.reshape(3 * n, 3 * n)
+
+
+def _groups(D: sp.csr_matrix, k: int, columns: np.ndarray, width: int) -> list:
+    """``[(points, cols, g)]``: the points (m,) of D's rows whose stencil (the columns of ``columns`` (C,),
+    of D's ``width``, that any of a point's three rows ``d k + i`` stores non-zero) is ``cols`` (s,), local
+    indices into ``columns``, and g (m, 3, s) their dense rows."""
+    local = np.full(width, -1, dtype=np.int64)
+    local[columns] = np.arange(columns.size)
+    ip, ind, val = D.indptr, D.indices, D.data
+    keys: dict[bytes, list[int]] = {}
+    for i in range(k):
+        parts = [ind[ip[r]:ip[r + 1]][val[ip[r]:ip[r + 1]] != 0] for r in (i, k + i, 2 * k + i)]
+        cols = local[np.unique(np.concatenate(parts))]
+        cols = cols[cols >= 0]
+        if cols.size:
+            keys.setdefault(cols.tobytes(), []).append(i)
+    groups = []
+    for key, pts in keys.items():
+        cols = np.frombuffer(key, dtype=np.int64).copy()
+        pts = np.asarray(pts, dtype=np.int64)
+        g = np.stack([D[d * k + pts][:, columns[cols]].toarray() for d in range(3)], axis=1)  # (m, 3, s)
+        groups.append((pts, cols, np.ascontiguousarray(g)))
+    return groups

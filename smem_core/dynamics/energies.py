@@ -174,12 +174,13 @@ class ElasticTerm(Energy):
         return self._Dq
 
     def assembler(self, free: np.ndarray) -> StencilAssembler:
-        """The (cached) dense assembler over the control points ``free``."""
+        """The (cached) dense assembler over the control points ``free``: on the fits' coefficients (G, then
+        Pi) unless the one on ``G Pi`` needs fewer products (:meth:`StencilAssembler.cheaper`)."""
         free = np.asarray(free, dtype=np.int64)
         key = free.tobytes()
         a = self._assemblers.get(key)
         if a is None:
-            a = self._assemblers[key] = StencilAssembler(self.Dq, free)
+            a = self._assemblers[key] = StencilAssembler.cheaper(self.G, self.Pi, free, lambda: self.Dq)
         return a
 
     @stage("hessian_assembly")
