@@ -1,10 +1,12 @@
 """The stencil assembler of the elastic stiffness on the control points and on the fits' coefficients,
-against the Hessian written out from its definition ``K = sum_i D_i^T A_i D_i``."""
+against the Hessian written out from its definition ``K = sum_i D_i^T A_i D_i``; its groups of points by
+stencil against the stencils read from the dense operator."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from smem_core.dynamics.assembly import StencilAssembler
+from smem_core.dynamics import assembly
+from smem_core.dynamics.assembly import StencilAssembler, _groups
 
 
 def _operators(k, n_z, N, coefficients_per_point, points_per_coefficient, seed):
@@ -58,3 +60,96 @@ def test_the_cheaper_route_is_taken():
     assert asm.Pi_free is None
     K = _reference(G, Pi, A, np.arange(5))
     np.testing.assert_allclose(asm.assemble(A), K, atol=1e-12 * np.abs(K).max())
+
+
+def _stencils_by_definition(D, k, columns):
+    """Per point the sorted positions in ``columns`` of D's columns that any of its rows stores non-zero,
+    ordered by D's column (from the dense matrix)."""
+    dense = D.toarray()
+    blocks = dense.shape[0] // k
+    order = np.argsort(columns)
+    out = []
+    for i in range(k):
+        hit = np.any(dense[[b * k + i for b in range(blocks)]] != 0, axis=0)
+        out.append(np.array([j for j in order if hit[columns[j]]], dtype=np.int64))
+    return out
+
+
+def _check_groups(groups, D, k, columns):
+    """The groups of :func:`_groups` against the definition: each point with a stencil in exactly one group,
+    whose cols are its stencil, points ascending, groups by first point, g its dense rows."""
+    want = _stencils_by_definition(D, k, columns)
+    dense = D.toarray()
+    blocks = dense.shape[0] // k
+    seen = []
+    for pts, cols, g in groups:
+        assert np.all(np.diff(pts) > 0)
+        assert g.shape == (pts.size, blocks, cols.size)
+        for a, i in enumerate(pts):
+            np.testing.assert_array_equal(cols, want[i])
+            for b in range(blocks):
+                np.testing.assert_array_equal(g[a, b], dense[b * k + i, columns[cols]])
+        seen.extend(pts.tolist())
+    assert sorted(seen) == [i for i in range(k) if want[i].size]
+    firsts = [int(p[0]) for p, _, _ in groups]
+    assert firsts == sorted(firsts)
+
+
+def test_points_are_grouped_by_their_stencil():
+    # 5 points, 3 row blocks, 4 columns: points 0 and 2 read columns {1, 3} (from different rows), 1 and 4
+    # read {0} (4 stores an explicit zero in column 2), 3 reads nothing
+    k = 5
+    D = np.zeros((3 * k, 4))
+    D[0, 1], D[2 * k, 3] = 2.0, 3.0
+    D[2, 1], D[k + 2, 3], D[2 * k + 2, 1] = 4.0, 5.0, 6.0
+    D[k + 1, 0], D[4, 0] = 7.0, 8.0
+    r, c = np.nonzero(D)
+    Ds = sp.csr_matrix((np.append(D[r, c], 0.0), (np.append(r, k + 4), np.append(c, 2))), shape=D.shape)
+    assert Ds.nnz == r.size + 1  # stored, but zero
+    groups = _groups(Ds, k, np.arange(4), 4)
+    assert [(p.tolist(), c.tolist()) for p, c, _ in groups] == [([0, 2], [1, 3]), ([1, 4], [0])]
+    np.testing.assert_array_equal(groups[0][2][1], [[4.0, 0.0], [0.0, 5.0], [6.0, 0.0]])  # point 2: [d, col]
+    # columns a subset, not sorted: local indices into it, in the order of D's columns
+    groups = _groups(Ds, k, np.array([3, 1]), 4)
+    assert [(p.tolist(), c.tolist()) for p, c, _ in groups] == [([0, 2], [1, 0])]
+
+
+@pytest.mark.parametrize("blocks", [1, 3])
+def test_groups_follow_the_definition_on_shared_random_stencils(blocks):
+    rng = np.random.default_rng(4)
+    k, width = 120, 30
+    shapes = [np.sort(rng.choice(width, rng.integers(1, 8), replace=False)) for _ in range(9)]
+    D = np.zeros((blocks * k, width))
+    for i in range(k):
+        stencil = shapes[rng.integers(len(shapes))] if i % 7 else np.zeros(0, dtype=int)
+        for b in range(blocks):
+            keep = stencil if b == 0 else stencil[rng.random(stencil.size) < 0.6]  # rows store subsets
+            D[b * k + i, keep] = rng.standard_normal(keep.size)
+    D = sp.csr_matrix(D)
+    for columns in (np.arange(width), rng.permutation(width)[:20]):
+        _check_groups(_groups(D, k, columns, width), D, k, columns)
+
+
+def test_a_key_shared_by_different_stencils_is_caught(monkeypatch):
+    # with every column labelled 0 (the first labels drawn), all stencils of one size share a key: the check
+    # must split them by drawing new labels
+    real = np.random.default_rng
+    drawn = []
+
+    def rng(seed=None):
+        drawn.append(seed)
+        if seed == 0:
+            class Zeros:
+                def integers(self, low, high, size, dtype):
+                    return np.zeros(size, dtype=dtype)
+            return Zeros()
+        return real(seed)
+
+    monkeypatch.setattr(assembly.np.random, "default_rng", rng)
+    k = 4
+    D = sp.csr_matrix(np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 1.0], [1.0, 1.0, 0.0], [1.0, 0.0, 1.0]]))
+    groups = _groups(D, k, np.arange(3), 3)
+    monkeypatch.undo()
+    assert drawn[:2] == [0, 1]
+    _check_groups(groups, D, k, np.arange(3))
+    assert len(groups) == 3

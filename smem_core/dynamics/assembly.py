@@ -189,24 +189,121 @@ class StencilAssembler:
         return K.reshape(3 * n, 3 * n)
 
 
+#: points per chunk in :func:`_groups` (bounds its index arrays to a few times this many stencil entries)
+GROUP_CHUNK_POINTS = 4096
+
+
 def _groups(D: sp.csr_matrix, k: int, columns: np.ndarray, width: int) -> list:
     """``[(points, cols, g)]``: the points (m,) of D's rows whose stencil (the columns of ``columns`` (C,),
-    of D's ``width``, that any of a point's three rows ``d k + i`` stores non-zero) is ``cols`` (s,), local
-    indices into ``columns``, and g (m, 3, s) their dense rows."""
+    of D's ``width``, that any of a point's rows ``d k + i`` stores non-zero; D has b k rows, b blocks) is
+    ``cols`` (s,), local indices into ``columns`` in the order of D's columns, and g (m, b, s) their dense
+    rows. Groups come in the order of their first point, each one's points ascending.
+
+    Vectorised (a loop over the points took 12 s on the 87,192 points of the 72-part creature): a stencil
+    is keyed by its size and two sums of random 64-bit labels of its columns; the points of one key are a
+    group once every column of each is found in the group's stencil (equal sizes: equal sets). A key that two
+    different stencils share, about one chance in 2^128 per pair, is caught there and new labels are drawn.
+    """
+    D = sp.csr_matrix(D)
+    if not D.has_canonical_format:
+        D = D.copy()
+        D.sum_duplicates()
+    blocks = D.shape[0] // k
     local = np.full(width, -1, dtype=np.int64)
     local[columns] = np.arange(columns.size)
-    ip, ind, val = D.indptr, D.indices, D.data
-    keys: dict[bytes, list[int]] = {}
-    for i in range(k):
-        parts = [ind[ip[r]:ip[r + 1]][val[ip[r]:ip[r + 1]] != 0] for r in (i, k + i, 2 * k + i)]
-        cols = local[np.unique(np.concatenate(parts))]
-        cols = cols[cols >= 0]
-        if cols.size:
-            keys.setdefault(cols.tobytes(), []).append(i)
-    groups = []
-    for key, pts in keys.items():
-        cols = np.frombuffer(key, dtype=np.int64).copy()
-        pts = np.asarray(pts, dtype=np.int64)
-        g = np.stack([D[d * k + pts][:, columns[cols]].toarray() for d in range(3)], axis=1)  # (m, 3, s)
-        groups.append((pts, cols, np.ascontiguousarray(g)))
-    return groups
+    U = None  # the stencils: (k, width) pattern, the union over the blocks
+    for b in range(blocks):
+        lo, hi = D.indptr[b * k], D.indptr[(b + 1) * k]
+        keep = (D.data[lo:hi] != 0) & (local[D.indices[lo:hi]] >= 0)
+        B = sp.csr_matrix((keep.astype(float), D.indices[lo:hi], D.indptr[b * k:(b + 1) * k + 1] - lo),
+                          shape=(k, width))
+        if not keep.all():
+            B = B.copy()  # not D's indices, which eliminate_zeros would rewrite
+            B.eliminate_zeros()
+        U = B if U is None else U + B
+    U = sp.csr_matrix(U)
+    U.sum_duplicates()
+    size = np.diff(U.indptr).astype(np.int64)
+    pts_has = np.flatnonzero(size > 0)
+    if pts_has.size == 0:
+        return []
+    group, reps, gkey = _group_stencils(U, size, pts_has, width)
+    s = size[reps]
+    m = np.bincount(group[pts_has], minlength=reps.size)
+    members = pts_has[np.argsort(group[pts_has], kind="stable")]  # by group, points ascending
+    pstart = np.cumsum(m) - m
+    within = np.zeros(k, dtype=np.int64)
+    within[members] = np.arange(members.size) - np.repeat(pstart, m)
+    gsize = m * blocks * s
+    goff = np.cumsum(gsize) - gsize
+    cstart = np.cumsum(s) - s
+    flat = np.zeros(int(gsize.sum()))
+    every = columns.size == width  # every column kept (the fits' coefficients)
+    for b in range(blocks):
+        for r0 in range(0, k, GROUP_CHUNK_POINTS):
+            r1 = min(k, r0 + GROUP_CHUNK_POINTS)
+            rows = np.arange(r0, r1)
+            lo, hi = D.indptr[b * k + r0], D.indptr[b * k + r1]
+            stored = np.diff(D.indptr[b * k + r0:b * k + r1 + 1])
+            v, keep = D.data[lo:hi], D.data[lo:hi] != 0
+            if not every:
+                keep &= local[D.indices[lo:hi]] >= 0
+            kept = stored if keep.all() else np.bincount(np.repeat(rows - r0, stored)[keep], minlength=r1 - r0)
+            g = np.maximum(group[rows], 0)  # a row without a group keeps nothing
+            base = goff[g] + (within[rows] * blocks + b) * s[g]  # where the row's dense row starts in flat
+            if np.array_equal(kept, size[r0:r1]):
+                # the row stores its whole stencil, in the stencil's order
+                at = np.repeat(base - (np.cumsum(kept) - kept), kept) + np.arange(int(kept.sum()))
+            else:
+                # the column's place in the point's stencil: keys (row, column) ascend in both
+                r, c = np.repeat(rows, stored)[keep], D.indices[lo:hi][keep]
+                ukey = np.repeat(rows, size[r0:r1]) * width + U.indices[U.indptr[r0]:U.indptr[r1]]
+                at = np.repeat(base, kept) + np.searchsorted(ukey, r * width + c) + U.indptr[r0] - U.indptr[r]
+            flat[at] = v[keep]
+    gcols = gkey % width
+    out = []
+    for j in range(reps.size):
+        cols = local[gcols[cstart[j]:cstart[j] + s[j]]]
+        out.append((members[pstart[j]:pstart[j] + m[j]], cols,
+                    flat[goff[j]:goff[j] + gsize[j]].reshape(m[j], blocks, s[j])))
+    return out
+
+
+def _group_stencils(U: sp.csr_matrix, size: np.ndarray, pts_has: np.ndarray, width: int, seed: int = 0) -> tuple:
+    """Points of equal stencils (the rows of the sorted pattern U (k, width) with ``size`` (k,) entries;
+    ``pts_has``: the rows with any): ``(group (k,), reps (n_g,), gkey)``: each row's group (-1: none),
+    numbered in the order of their first row ``reps``, and ``gkey`` the groups' stencils concatenated as
+    sorted keys ``group * width + column``. See :func:`_groups` for the keys and the check."""
+    k = size.size
+    while True:
+        labels = np.random.default_rng(seed).integers(-2 ** 63, 2 ** 63 - 1, size=(2, width), dtype=np.int64)
+        sums = [np.add.reduceat(lab[U.indices], U.indptr[pts_has]) for lab in labels]  # wraps around: a hash
+        _, first, inverse = np.unique(np.stack([size[pts_has], *sums], axis=1), axis=0, return_index=True,
+                                      return_inverse=True)
+        order = np.argsort(first, kind="stable")  # groups by first point
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        group = np.full(k, -1, dtype=np.int64)
+        group[pts_has] = rank[np.asarray(inverse).reshape(-1)]
+        reps = pts_has[first[order]]
+        s = size[reps]
+        starts = np.repeat(U.indptr[reps] - (np.cumsum(s) - s), s) + np.arange(int(s.sum()))
+        gkey = np.repeat(np.arange(reps.size), s) * width + U.indices[starts]
+        if _same_as_first(U, size, group, reps):
+            return group, reps, gkey
+        seed += 1
+
+
+def _same_as_first(U: sp.csr_matrix, size: np.ndarray, group: np.ndarray, reps: np.ndarray) -> bool:
+    """Whether every row of U with a group stores the same columns as its group's first row (``reps``);
+    the rows of a group have the same ``size``."""
+    k = U.shape[0]
+    for r0 in range(0, k, GROUP_CHUNK_POINTS):
+        r1 = min(k, r0 + GROUP_CHUNK_POINTS)
+        n = size[r0:r1]
+        lo = U.indptr[r0]
+        first = U.indptr[reps[np.maximum(group[r0:r1], 0)]]  # rows without a group store nothing
+        at = np.repeat(first - (U.indptr[r0:r1] - lo), n) + np.arange(int(n.sum()))
+        if not np.array_equal(U.indices[at], U.indices[lo:U.indptr[r1]]):
+            return False
+    return True
