@@ -1,12 +1,12 @@
 """The stencil assembler of the elastic stiffness on the control points and on the fits' coefficients,
 against the Hessian written out from its definition ``K = sum_i D_i^T A_i D_i``; its groups of points by
-stencil against the stencils read from the dense operator."""
+stencil against the stencils read from the dense operator; the weighted Gram product against its sum."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
 from smem_core.dynamics import assembly
-from smem_core.dynamics.assembly import StencilAssembler, _groups
+from smem_core.dynamics.assembly import StencilAssembler, _groups, weighted_gram
 
 
 def _operators(k, n_z, N, coefficients_per_point, points_per_coefficient, seed):
@@ -153,3 +153,18 @@ def test_a_key_shared_by_different_stencils_is_caught(monkeypatch):
     assert drawn[:2] == [0, 1]
     _check_groups(groups, D, k, np.arange(3))
     assert len(groups) == 3
+
+
+@pytest.mark.parametrize("chunk, limit", [(3, 6000), (1000, 6000), (3, 2)])
+def test_weighted_gram_is_the_product_of_its_definition(monkeypatch, chunk, limit):
+    monkeypatch.setattr(assembly, "GRAM_CHUNK_ROWS", chunk)
+    monkeypatch.setattr(assembly, "SPARSE_DENSE_BLOCK_LIMIT", limit)
+    rng = np.random.default_rng(5)
+    D = np.zeros((20, 9))
+    for i in range(20):
+        D[i, rng.choice(6, 2, replace=False)] = rng.standard_normal(2)  # columns 6-8 never read
+    w = rng.random(20)
+    H = weighted_gram(sp.csr_matrix(D), w)
+    want = sum(w[i] * np.outer(D[i], D[i]) for i in range(20))
+    np.testing.assert_allclose(H.toarray(), want, atol=1e-14 * np.abs(want).max())
+    assert H.nnz == np.count_nonzero(want)  # entries no row couples are not stored

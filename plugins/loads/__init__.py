@@ -16,9 +16,10 @@ class Gravity(Load):
     params = {"acceleration": Param("vector3", "gravitational acceleration", default=[0.0, -9.8, 0.0], unit="m/s^2")}
 
     def force(self, ctx, where):
-        # f = Pi^T sum_k rho_k v_k Gamma_k^T g: each component of g times Gq^T (rho v)
+        # f = Pi^T sum_k rho_k v_k Gamma_k^T g: each component of g times Pi^T Gamma^T (rho v) (not through
+        # Gq = Gamma Pi, which is larger and not needed otherwise)
         g = np.asarray(self.config["acceleration"], dtype=float)
-        m = ctx.disc.Gq.T @ (ctx.densities * ctx.disc.volumes)
+        m = ctx.disc.Pi.T @ (ctx.disc.Gamma.T @ (ctx.densities * ctx.disc.volumes))
         return np.outer(m, g)
 
 

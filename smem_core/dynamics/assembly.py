@@ -189,6 +189,34 @@ class StencilAssembler:
         return K.reshape(3 * n, 3 * n)
 
 
+#: rows per chunk in :func:`weighted_gram`
+GRAM_CHUNK_ROWS = 2048
+
+
+def weighted_gram(D: sp.csr_matrix, w: np.ndarray) -> sp.csr_matrix:
+    """``D^T diag(w) D`` (C, C), CSR, for D (k, C) and w (k,): the fits' mass ``Gamma^T (rho v) Gamma``.
+
+    Summed densely over chunks of :data:`GRAM_CHUNK_ROWS` rows, each on the columns it stores (one BLAS product
+    per chunk); a general sparse product spent 11 s on the 87,192 rows of the 72-part creature (240 stored per
+    row: 5e9 products), this 4 s. Where C is above :data:`SPARSE_DENSE_BLOCK_LIMIT` (a dense (C, C) would not
+    fit), the sparse product. Entries no row couples stay structural zeros.
+    """
+    D = sp.csr_matrix(D)
+    w = np.asarray(w, dtype=float)
+    k, C = D.shape
+    if C > SPARSE_DENSE_BLOCK_LIMIT:
+        return sp.csr_matrix(D.T @ sp.diags(w) @ D)
+    H = np.zeros(C * C)
+    local = np.full(C, -1, dtype=np.int64)
+    for r0 in range(0, k, GRAM_CHUNK_ROWS):
+        B = D[r0:r0 + GRAM_CHUNK_ROWS]
+        cols = np.unique(B.indices)
+        local[cols] = np.arange(cols.size)
+        Bd = sp.csr_matrix((B.data, local[B.indices], B.indptr), shape=(B.shape[0], cols.size)).toarray()
+        H[(cols[:, None] * C + cols[None, :]).reshape(-1)] += (Bd.T @ (w[r0:r0 + B.shape[0], None] * Bd)).reshape(-1)
+    return sp.csr_matrix(H.reshape(C, C))
+
+
 #: points per chunk in :func:`_groups` (bounds its index arrays to a few times this many stencil entries)
 GROUP_CHUNK_POINTS = 4096
 

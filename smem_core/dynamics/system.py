@@ -33,6 +33,7 @@ from ..errors import SmemError
 from ..linalg import DENSE_LIMIT
 from ..stages.loads import LoadContext
 from ..timing import stage
+from .assembly import weighted_gram
 from .discretisation import Discretisation
 from .energies import ElasticTerm, QuadraticTerm, kron3
 from .materials import assign_materials, point_densities
@@ -286,7 +287,9 @@ class MechanicalSystem:
             E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
         else:
             raise SmemError(f"{where['coupling']}.error: {error!r} is not one of 'blend', 'own', 'kernel'")
-        mass_rho = sp.csr_matrix(dm.Gq.T @ sp.diags(rho * v) @ dm.Gq)
+        # on the fits' coefficients, then mapped: Gamma has fewer entries per row than Gq = Gamma Pi (240 against
+        # 393 on the 72-part creature; the products go as their square)
+        mass_rho = sp.csr_matrix(dm.Pi.T @ weighted_gram(dm.Gamma, rho * v) @ dm.Pi)
         mass_scalar = sp.csr_matrix(mass_rho + 2.0 * E_mu)
         elastic = ElasticTerm(dm.G, dm.Pi, v, assignments, q0=dm.q0)
         coupling = QuadraticTerm(2.0 * E_gamma, dm.q0)
