@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from .deformation import operators
 from .weights import BlendingWeights
@@ -156,7 +157,7 @@ KERNEL_TOLERANCE = 1e-10
 
 def kernel_basis(Pi: sp.csr_matrix, fixed: np.ndarray | None = None) -> np.ndarray:
     """(N, k) orthonormal basis of the kernel of the scalar fitting operator ``Pi`` (n_z, N): the control-point
-    motions that no part's polynomial sees (dense SVD). The error term holds these alone, so every other motion
+    motions that no part's polynomial sees. The error term holds these alone, so every other motion
     must move the deformation map at some quadrature point: for the shared fits the pipeline removes the fit
     motions that blend to zero there (:func:`~smem_core.kinematics.visibility.reduce_to_visible`), which puts
     them in this kernel.
@@ -166,26 +167,48 @@ def kernel_basis(Pi: sp.csr_matrix, fixed: np.ndarray | None = None) -> np.ndarr
     a kernel motion that needs a pinned point (a clamped rim row) counts as free, and
     :func:`kernel_complement` is then not zero at the best surface the solve can reach: the answer moves
     with kappa (the refined cylinder, with weights rule "distance": 3.6 % at 8 segments over kappa = 0.01 ... 100;
-    5e-12 with ``fixed``)."""
-    M = Pi.toarray() if sp.issparse(Pi) else np.asarray(Pi, dtype=float)
-    if fixed is None:
-        _, s, Vt = np.linalg.svd(M, full_matrices=True)
-        r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size else 0.0)))
-        return Vt[r:].T
-    mask = np.zeros(M.shape[1], dtype=bool)
-    fx = np.asarray(fixed)
-    if fx.dtype == bool:
-        mask[:] = fx
-    else:
-        mask[fx.astype(np.int64)] = True
+    5e-12 with ``fixed``).
+
+    One dense SVD per connected block of Pi (coefficients and control points linked by Pi's non-zeros): the
+    kernel of a block-diagonal matrix is the sum of its blocks' kernels, and its singular values are theirs,
+    so the tolerance is the same as with one SVD of the whole (on the 72-part creature, 60 blocks of at most
+    73 rows and columns instead of one SVD of 708 x 1280: 7.6 s). A column that Pi does not read is a block of
+    its own, in the kernel."""
+    M = sp.csr_matrix(Pi, dtype=float)
+    n_z, N = M.shape
+    mask = np.zeros(N, dtype=bool)
+    if fixed is not None:
+        fx = np.asarray(fixed)
+        if fx.dtype == bool:
+            mask[:] = fx
+        else:
+            mask[fx.astype(np.int64)] = True
     free = np.flatnonzero(~mask)
-    K = np.zeros((M.shape[1], 0))
-    if free.size:
-        _, s, Vt = np.linalg.svd(M[:, free], full_matrices=True)
-        r = int(np.count_nonzero(s > KERNEL_TOLERANCE * (s[0] if s.size and s[0] > 0 else 1.0)))
-        K = np.zeros((M.shape[1], free.size - r))
-        K[free] = Vt[r:].T
-    return K
+    if free.size == 0:
+        return np.zeros((N, 0))
+    F = sp.csr_matrix(M[:, free])
+    graph = sp.bmat([[None, F], [F.T, None]], format="csr")  # rows, then free columns, as one graph's nodes
+    n_blocks, label = connected_components(graph, directed=False)
+    row_label, col_label = label[:n_z], label[n_z:]
+    blocks, largest = [], 0.0
+    for b in range(n_blocks):
+        rows, cols = np.flatnonzero(row_label == b), np.flatnonzero(col_label == b)
+        if cols.size == 0:
+            continue
+        if rows.size == 0:
+            blocks.append((cols, np.zeros(0), np.eye(cols.size)))
+            continue
+        _, sv, Vt = np.linalg.svd(F[rows][:, cols].toarray(), full_matrices=True)
+        blocks.append((cols, sv, Vt))
+        largest = max(largest, float(sv[0]))
+    tol = KERNEL_TOLERANCE * (largest if largest > 0 else 1.0)
+    parts = []
+    for cols, sv, Vt in blocks:
+        r = int(np.count_nonzero(sv > tol))
+        Kb = np.zeros((N, cols.size - r))
+        Kb[free[cols]] = Vt[r:].T
+        parts.append(Kb)
+    return np.concatenate(parts, axis=1) if parts else np.zeros((N, 0))
 
 
 def kernel_complement(A: sp.csr_matrix, Pi: sp.csr_matrix | None = None, K: np.ndarray | None = None) -> np.ndarray:
