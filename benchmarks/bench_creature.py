@@ -1,9 +1,10 @@
 """Cost of the default formulation against the paper's on a curved multi-part model (issue: accurate on
 curved models, item 5): a generated creature (a split sphere and six legs of closed cylinders, overlapping,
-not joined: 72 parts, 3,888 DOFs), preprocessed and stepped through the public path (`smem run`, each
+not joined: 72 parts, 4,104 DOFs), preprocessed and stepped through the public path (`smem run`, each
 formulation in its own process, the same scene otherwise), in one run.
 
-Writes benchmarks/results/creature_cost.json: per formulation the preprocessing seconds per stage, the peak
+Writes benchmarks/results/creature_cost.json: per formulation the preprocessing seconds per stage, the
+mechanical system's build (``MechanicalSystem.build``, after the preprocessing, before the first step), the peak
 resident memory, quadrature points and the median step (linearly implicit Euler, neo-Hookean), and the ratios
 default / paper.
 
@@ -68,18 +69,20 @@ def main() -> int:
             results[formulation] = {
                 "dofs": s.get("dofs"), "parts": s.get("parts"), "quadrature_points": s.get("quadrature_points"),
                 "preprocess_s": pre.get("seconds_this_run"), "preprocess_stages_s": pre.get("stages_s"),
+                "system_build_s": s.get("system", {}).get("build_s"),
                 "median_step_s": s.get("step_times_s", {}).get("median"),
                 "first_step_s": (s.get("step_times_s", {}).get("all") or [None])[0],
                 "peak_rss_mib": r["peak_rss_mib"], "wall_s": r["wall_s"], "status": s.get("status")}
     p, c = results["paper"], results["convergent"]
     ratios = {k: (c[k] / p[k] if c.get(k) and p.get(k) else None)
-              for k in ("median_step_s", "preprocess_s", "peak_rss_mib", "wall_s")}
+              for k in ("median_step_s", "preprocess_s", "system_build_s", "peak_rss_mib", "wall_s")}
     out = {"benchmark": "creature_cost", "scene": SCENE, "steps": args.steps, "results": results,
            "ratio_default_over_paper": ratios, "environment": environment()}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2, default=str) + "\n")
     print(json.dumps({"results": {k: {x: v[x] for x in ("parts", "dofs", "quadrature_points", "preprocess_s",
-                                                         "median_step_s", "peak_rss_mib", "wall_s")}
+                                                         "system_build_s", "first_step_s", "median_step_s",
+                                                         "peak_rss_mib", "wall_s")}
                                   for k, v in results.items()},
                       "ratios": ratios}, indent=2, default=str))
     return 0
