@@ -224,6 +224,45 @@ def factorize_cheapest(assemble, b: np.ndarray | None = None, *, solves_per_fact
     return trials[chosen], record
 
 
+#: the shift of :func:`solve_at_rounding_floor`, relative to the matrix's largest diagonal entry: a few
+#: hundred times the double-precision epsilon, the level at which a symmetric factorisation of a matrix of a
+#: few thousand unknowns stops telling a zero eigenvalue from round-off
+FLOOR_SHIFT = 1e-13
+#: the largest relative residual ``|A x - b| / |b|`` :func:`solve_at_rounding_floor` accepts
+FLOOR_RESIDUAL = 1e-8
+
+
+@stage("factorisation")
+def solve_at_rounding_floor(A, b: np.ndarray, *, what: str = "the system matrix") -> np.ndarray:
+    """Solve ``A x = b`` for a symmetric positive semidefinite A whose smallest eigenvalues lie at its rounding
+    floor (Cholesky of A itself failed on round-off): x solves ``(A + delta I) x = b`` with ``delta`` =
+    :data:`FLOOR_SHIFT` times A's largest diagonal entry, and is accepted only where it solves the system
+    itself, ``|A x - b| <= FLOOR_RESIDUAL |b|``. That holds where b has no part along the floor's directions;
+    their components of x then stay small (of the order of A's round-off over the shift, eps / FLOOR_SHIFT =
+    2e-3 of |x|): the motions the matrix cannot tell from rest are nearly left at rest. A load along a truly free motion (an unpinned body under gravity) gives x ~ b / delta and a residual
+    of the size of that load, and :class:`SingularMatrixError` as before. Dense only (at most
+    :data:`DENSE_MAX` unknowns). A: (n, n), b: (n,)."""
+    n = A.shape[0]
+    if n > DENSE_MAX:
+        raise SingularMatrixError(f"{what} is not positive definite (Cholesky failed) and too large "
+                                  f"({n} unknowns) for the dense solve at its rounding floor")
+    M = _dense(A)
+    b = np.asarray(b, dtype=float)
+    delta = FLOOR_SHIFT * float(np.max(np.abs(np.diag(M)))) if n else 0.0
+    try:
+        c = sla.cho_factor(M + delta * np.eye(n), lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        raise SingularMatrixError(f"{what} is not positive definite (Cholesky failed, also with a shift of "
+                                  f"{FLOOR_SHIFT:g} of its diagonal: it is indefinite)") from None
+    x = sla.cho_solve(c, b, check_finite=False)
+    residual = float(np.linalg.norm(M @ x - b))
+    if not residual <= FLOOR_RESIDUAL * float(np.linalg.norm(b)):
+        raise SingularMatrixError(f"{what} is singular: the right-hand side drives a motion it does not resist "
+                                  f"(relative residual {residual / max(float(np.linalg.norm(b)), 1e-300):.2g} "
+                                  "at the rounding floor)")
+    return x
+
+
 class CachedSolver:
     """Solves with a sequence of matrices, factoring only when the matrix changes.
 

@@ -170,3 +170,18 @@ def test_the_dense_fallback_of_the_eigen_solve_takes_a_singular_mass():
     assert np.sort(_dense_lowest(K, M, 3, RuntimeError("test"))) == pytest.approx([1.0, 4.0, 9.0], rel=1e-12)
     with pytest.raises(SmemError, match="not positive definite"):
         _dense_lowest(np.diag([1.0, -1.0, 2.0, 3.0, 4.0]), np.eye(5), 3, RuntimeError("test"))
+
+
+def test_the_dense_eigen_solve_sets_aside_motions_neither_stiffness_nor_mass_sees():
+    # K = diag(0, 1, 4, 9, 16), M = diag(0, 1, 1, 1, 1): the first direction has no stiffness and no mass (a
+    # motion the model cannot tell from rest); the modes of the rest are 1, 4, 9 (mathematics). With M = I it
+    # is a free motion instead (frequency zero): the model is not held
+    import numpy as np
+
+    from smem_core.bench.mechanics import _dense_lowest
+
+    K = np.diag([0.0, 1.0, 4.0, 9.0, 16.0])
+    lowest = _dense_lowest(K, np.diag([0.0, 1.0, 1.0, 1.0, 1.0]), 3, RuntimeError("test"))
+    assert np.sort(lowest) == pytest.approx([1.0, 4.0, 9.0], rel=1e-9)
+    with pytest.raises(SmemError, match="not held"):
+        _dense_lowest(K, np.eye(5), 3, RuntimeError("test"))

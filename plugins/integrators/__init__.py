@@ -26,7 +26,8 @@ import scipy.sparse as sp
 from smem_core import hookimpl
 from smem_core.energies.elastic import MaterialDomainError
 from smem_core.errors import SmemError
-from smem_core.linalg import CachedSolver, LaggedSolver, SingularMatrixError, factorize, factorize_cheapest
+from smem_core.linalg import (CachedSolver, LaggedSolver, SingularMatrixError, factorize, factorize_cheapest,
+                              solve_at_rounding_floor)
 from smem_core.params import Param
 from smem_core.stages import Integrator
 from smem_core.stages.integrator import State, StepError
@@ -231,6 +232,7 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
     solver = CachedSolver(spd=True, what=f"the Hessian of {what}")
     projected_solver = CachedSolver(spd=True, what=f"the projected Hessian of {what}")
     projected_iterations = 0
+    floor_solves = 0
     residuals = []
     try:
         g, scale = gradient(x)
@@ -262,13 +264,20 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
                             "reduce dt (or use more load steps), raise max_iterations, or loosen the tolerance")
         try:
             d = None
+            H = hessian(x, False)
             try:
-                d = -solver.solve(hessian(x, False), gf)
-                if not float(gf @ d) < 0:
-                    d = None  # the exact Hessian is indefinite along its own step
-            except SingularMatrixError:
-                if not project_fallback:
-                    raise
+                d = -solver.solve(H, gf)
+            except SingularMatrixError as exc:
+                # round-off at the matrix's floor (motions no term resists and no load drives, e.g. fits that
+                # cancel in the blend) or a truly free motion: the floor solve tells them apart by its residual
+                try:
+                    d = -solve_at_rounding_floor(H, gf, what=f"the Hessian of {what}")
+                    floor_solves += 1
+                except SingularMatrixError:
+                    if not project_fallback:
+                        raise exc from None
+            if d is not None and not float(gf @ d) < 0:
+                d = None  # the exact Hessian is indefinite along its own step
             if d is None:
                 if not project_fallback:
                     raise SingularMatrixError(f"the Hessian of {what} gives no descent direction (indefinite)")
@@ -310,7 +319,7 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
         it += 1
     return x, {"iterations": it, "residuals": residuals,
                "factorizations": solver.factorizations + projected_solver.factorizations,
-               "projected_iterations": projected_iterations, "solver": solver.kind or projected_solver.kind}
+               "projected_iterations": projected_iterations, "floor_solves": floor_solves, "solver": solver.kind or projected_solver.kind}
 
 
 class NewtonEuler(Integrator):

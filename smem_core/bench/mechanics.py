@@ -42,6 +42,7 @@ import scipy.sparse.linalg as spla
 
 from ..dynamics.time_loop import run_steps
 from ..errors import SmemError
+from ..linalg import FLOOR_SHIFT
 from .references import Cantilever
 
 #: the modal measures, lowest first (one eigen solve gives all three)
@@ -255,11 +256,28 @@ def _dense_lowest(K, M, count: int, failure: Exception) -> np.ndarray:
                         f"dense fallback (up to {DENSE_EIGEN_LIMIT})") from None
     Kd = K if isinstance(K, np.ndarray) else K.toarray()
     Md = M if isinstance(M, np.ndarray) else M.toarray()
+
+    def largest_mu(shift: float) -> np.ndarray:
+        Ks = Kd + shift * np.eye(n) if shift else Kd
+        return scipy.linalg.eigh(Md, Ks, eigvals_only=True, subset_by_index=[n - count, n - 1])
+
     try:
-        mu = scipy.linalg.eigh(Md, Kd, eigvals_only=True, subset_by_index=[n - count, n - 1])
+        mu = largest_mu(0.0)
     except np.linalg.LinAlgError:
-        raise SmemError("first_frequency: the stiffness is not positive definite; the model is not held (check the "
-                        f"boundary conditions); the Lanczos solve had failed too ({failure})") from None
+        # K at its rounding floor (motions that neither the stiffness nor the mass sees, as in the static solve's
+        # linalg.solve_at_rounding_floor) or a model that is not held. Shifted by delta and by 2 delta, a mode of
+        # the model moves by a little, linearly in the shift (it mixes in those motions: 3e-4 relative per
+        # delta on the squeezed ball at 8 x 4), so 2 lam(delta) - lam(2 delta) is its value at no shift; one the
+        # shift makes (a free motion, lam = delta / m) doubles instead
+        delta = FLOOR_SHIFT * float(np.max(np.abs(np.diag(Kd))))
+        try:
+            lam1, lam2 = 1.0 / largest_mu(delta), 1.0 / largest_mu(2.0 * delta)
+        except np.linalg.LinAlgError:
+            lam1 = lam2 = None
+        if lam1 is None or not np.all(np.abs(lam2 - lam1) <= 1e-2 * np.abs(lam1)):
+            raise SmemError("first_frequency: the stiffness is not positive definite; the model is not held (check "
+                            f"the boundary conditions); the Lanczos solve had failed too ({failure})") from None
+        mu = 1.0 / (2.0 * lam1 - lam2)
     mu = mu[mu > 0]
     if mu.size < count:
         raise SmemError(f"first_frequency: fewer than {count} positive eigenvalues of the free system")
