@@ -265,15 +265,20 @@ def _dense_lowest(K, M, count: int, failure: Exception) -> np.ndarray:
         mu = largest_mu(0.0)
     except np.linalg.LinAlgError:
         # K at its rounding floor (motions that neither the stiffness nor the mass sees, as in the static solve's
-        # linalg.solve_at_rounding_floor) or a model that is not held. Shifted by delta and by 2 delta, a mode of
-        # the model moves by a little, linearly in the shift (it mixes in those motions: 3e-4 relative per
-        # delta on the squeezed ball at 8 x 4), so 2 lam(delta) - lam(2 delta) is its value at no shift; one the
-        # shift makes (a free motion, lam = delta / m) doubles instead
-        delta = FLOOR_SHIFT * float(np.max(np.abs(np.diag(Kd))))
-        try:
-            lam1, lam2 = 1.0 / largest_mu(delta), 1.0 / largest_mu(2.0 * delta)
-        except np.linalg.LinAlgError:
-            lam1 = lam2 = None
+        # linalg.solve_at_rounding_floor) or a model that is not held. Shifted by delta, a mode of the model
+        # moves a little with the shift (it mixes in those motions; on the squeezed ball at 8 x 2, where the
+        # unshifted solve works, the first frequency moves by +0.07 % at 1e-14 of the diagonal and +0.31 % at
+        # 1e-13), so the smallest shift the factorisation takes is used, at delta and 2 delta, and
+        # 2 lam(delta) - lam(2 delta) removes the first-order part; a mode the shift makes (a free motion,
+        # lam = delta / m) doubles instead
+        scale = float(np.max(np.abs(np.diag(Kd))))
+        lam1 = lam2 = None
+        for relative in (1e-15, 1e-14, FLOOR_SHIFT):
+            try:
+                lam1, lam2 = 1.0 / largest_mu(relative * scale), 1.0 / largest_mu(2.0 * relative * scale)
+                break
+            except np.linalg.LinAlgError:
+                continue
         if lam1 is None or not np.all(np.abs(lam2 - lam1) <= 1e-2 * np.abs(lam1)):
             raise SmemError("first_frequency: the stiffness is not positive definite; the model is not held (check "
                             f"the boundary conditions); the Lanczos solve had failed too ({failure})") from None
