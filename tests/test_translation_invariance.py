@@ -202,7 +202,10 @@ def test_scene_coordinates_of_loads_and_conditions_are_read_about_the_local_orig
     s0, u0 = _solve(0.0, length, "dynamic", extra=_with_point_load_and_rotation)
     s1, u1 = _solve(VERY_FAR + 0.123, length, "dynamic", extra=_with_point_load_and_rotation)
     assert np.abs(u0).max() > 1e-3
-    assert np.abs(u1 - u0).max() <= 1e-9 * np.abs(u0).max()
+    # 5e-9 as above: the local coordinates are the origin box's moved by 0.123 m, which changes the round-off
+    # (1.6e-9 measured in a full run after the stiffness assembly moved to the fits' coefficients; 1e-9 had
+    # passed before); reading them about the scene origin instead is wrong by order one
+    assert np.abs(u1 - u0).max() <= 5e-9 * np.abs(u0).max()
     # the same control points held, the same force vector
     assert np.array_equal(s1.fixed, s0.fixed)
     np.testing.assert_allclose(s1.external_force(), s0.external_force(), rtol=0, atol=1e-12)
