@@ -17,10 +17,13 @@ neighbouring parts' polynomials, which locks. The convergent error term splits t
   kappa = 0.01 ... 100). Any kappa > 0 works; kappa = 1 is kept.
 * held parts: the blended map against the prescribed surface, with a Dirichlet-penalty
   coefficient ``gamma_D = kappa_D E / l_p`` (l_p: the part's bounding-box diagonal),
-  ``kappa_D = 1e4``: the deformation map is clamped, not only the control points.
+  ``kappa_D = 1e4``: the deformation map is clamped, not only the control points. By default
+  only the mismatch's moments up to the fit order are held (:func:`held_moment_matrix`);
+  held at every sample (:func:`gamma_matrix`'s held term) it locks.
 
 :func:`own_operator` gives ``Gamma_own(X_s)`` (S, n_z); :func:`held_parts` the parts whose
-control points are all prescribed; :func:`gamma_matrix` the scalar (N, N) matrix
+control points are all prescribed; :func:`held_moment_matrix` the held parts' term on the moments;
+:func:`gamma_matrix` the scalar (N, N) matrix
 ``E_gamma = sum_s gamma_s a_s D_s^T D_s`` of both terms (the energy is ``tr(Q^T E_gamma Q)``,
 its Hessian ``2 E_gamma`` on each of x, y, z: the layout of :mod:`smem_core.dynamics.system`).
 """
