@@ -239,23 +239,25 @@ def solve_at_rounding_floor(A, b: np.ndarray, *, what: str = "the system matrix"
     :data:`FLOOR_SHIFT` times A's largest diagonal entry, and is accepted only where it solves the system
     itself, ``|A x - b| <= FLOOR_RESIDUAL |b|``. That holds where b has no part along the floor's directions;
     their components of x then stay small (of the order of A's round-off over the shift, eps / FLOOR_SHIFT =
-    2e-3 of |x|): the motions the matrix cannot tell from rest are nearly left at rest. A load along a truly free motion (an unpinned body under gravity) gives x ~ b / delta and a residual
-    of the size of that load, and :class:`SingularMatrixError` as before. Dense only (at most
-    :data:`DENSE_MAX` unknowns). A: (n, n), b: (n,)."""
+    2e-3 of |x|): the motions the matrix cannot tell from rest are nearly left at rest. A load along a truly
+    free motion (an unpinned body under gravity) gives x ~ b / delta and a residual of the size of that load,
+    and :class:`SingularMatrixError` as before. Dense only (at most :data:`DENSE_MAX` unknowns).
+    A: (n, n), b: (n,)."""
     n = A.shape[0]
     if n > DENSE_MAX:
         raise SingularMatrixError(f"{what} is not positive definite (Cholesky failed) and too large "
                                   f"({n} unknowns) for the dense solve at its rounding floor")
-    M = _dense(A)
     b = np.asarray(b, dtype=float)
-    delta = FLOOR_SHIFT * float(np.max(np.abs(np.diag(M)))) if n else 0.0
+    shifted = np.array(_dense(A), dtype=float, copy=True)  # A itself stays as it is, for the residual
+    diagonal = np.diag_indices(n)
+    shifted[diagonal] += FLOOR_SHIFT * float(np.max(np.abs(shifted[diagonal]))) if n else 0.0
     try:
-        c = sla.cho_factor(M + delta * np.eye(n), lower=True, check_finite=False)
+        c = sla.cho_factor(shifted, lower=True, overwrite_a=True, check_finite=False)
     except np.linalg.LinAlgError:
         raise SingularMatrixError(f"{what} is not positive definite (Cholesky failed, also with a shift of "
                                   f"{FLOOR_SHIFT:g} of its diagonal: it is indefinite)") from None
     x = sla.cho_solve(c, b, check_finite=False)
-    residual = float(np.linalg.norm(M @ x - b))
+    residual = float(np.linalg.norm(A @ x - b))
     if not residual <= FLOOR_RESIDUAL * float(np.linalg.norm(b)):
         raise SingularMatrixError(f"{what} is singular: the right-hand side drives a motion it does not resist "
                                   f"(relative residual {residual / max(float(np.linalg.norm(b)), 1e-300):.2g} "

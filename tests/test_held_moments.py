@@ -36,6 +36,11 @@ def test_the_polynomial_basis_spans_the_quadratics_of_a_flat_or_curved_part():
     assert B.shape == (flat.shape[0], 6)  # 1, x, y, x^2, xy, y^2 on a plane
     assert B.T @ B == pytest.approx(np.eye(6), abs=1e-12)
     assert polynomial_basis(flat, 1).shape[1] == 3
+    # weighted: orthonormal columns of the scaled rows, and U / sqrt(w) still spans the quadratics
+    w = np.random.default_rng(2).uniform(0.5, 1.5, flat.shape[0])
+    Uw = polynomial_basis(flat, 2, weights=w)
+    assert Uw.T @ Uw == pytest.approx(np.eye(6), abs=1e-12)
+    assert _projector(Uw / np.sqrt(w)[:, None]) == pytest.approx(_projector(B), abs=1e-9)
     curved = flat.copy()
     curved[:, 2] = curved[:, 0] ** 3 + 0.5 * curved[:, 1]  # not a quadric: all 10 quadratics independent
     assert polynomial_basis(curved, 2).shape[1] == 10

@@ -319,7 +319,8 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
         it += 1
     return x, {"iterations": it, "residuals": residuals,
                "factorizations": solver.factorizations + projected_solver.factorizations,
-               "projected_iterations": projected_iterations, "floor_solves": floor_solves, "solver": solver.kind or projected_solver.kind}
+               "projected_iterations": projected_iterations, "floor_solves": floor_solves,
+               "solver": solver.kind or projected_solver.kind}
 
 
 class NewtonEuler(Integrator):

@@ -100,12 +100,14 @@ def gamma_matrix(So: sp.csr_matrix, Sq: sp.csr_matrix, J: sp.csr_matrix, areas: 
     return sp.csr_matrix(out)
 
 
-def polynomial_basis(points: np.ndarray, degree: int, tolerance: float = 1e-9) -> np.ndarray:
-    """(S, m) orthonormal basis (in the plain sum over the rows) of the polynomials of total degree at most
-    ``degree`` in 3-D, restricted to ``points`` (S, 3): monomials of the centred and scaled coordinates,
-    orthonormalised by an SVD that drops the directions they do not span there (on a flat part the normal
-    coordinate and its powers: 6 of the 10 quadratics are left). Scaled and centred, so the basis is the same
-    for the part moved, turned or scaled."""
+def polynomial_basis(points: np.ndarray, degree: int, weights: np.ndarray | None = None,
+                     tolerance: float = 1e-9) -> np.ndarray:
+    """(S, m) orthonormal basis of the polynomials of total degree at most ``degree`` in 3-D, restricted to
+    ``points`` (S, 3), in the inner product ``sum_s w_s f(X_s) g(X_s)``: the columns ``U`` are orthonormal in
+    the plain sum, and ``U / sqrt(w)`` are the polynomials (``weights`` (S,) > 0, None: all ones). Monomials of
+    the centred and scaled coordinates, orthonormalised by one SVD that drops the directions they do not span
+    there (on a flat part the normal coordinate and its powers: 6 of the 10 quadratics are left). Scaled and
+    centred, so the basis is the same for the part moved, turned or scaled."""
     X = np.asarray(points, dtype=float)
     X = X - X.mean(axis=0)
     scale = float(np.abs(X).max())
@@ -115,7 +117,10 @@ def polynomial_basis(points: np.ndarray, degree: int, tolerance: float = 1e-9) -
         for i in range(d + 1):
             for j in range(d - i + 1):
                 cols.append(X[:, 0] ** (d - i - j) * X[:, 1] ** i * X[:, 2] ** j)
-    U, s, _ = np.linalg.svd(np.stack(cols, axis=1), full_matrices=False)
+    V = np.stack(cols, axis=1)
+    if weights is not None:
+        V = np.sqrt(np.asarray(weights, dtype=float))[:, None] * V
+    U, s, _ = np.linalg.svd(V, full_matrices=False)
     return U[:, s > tolerance * s[0]]
 
 
@@ -143,13 +148,8 @@ def held_moment_matrix(Sq: sp.csr_matrix, J: sp.csr_matrix, areas: np.ndarray, s
         idx = np.flatnonzero(sample_parts == p)
         if idx.size == 0:
             continue
-        root = np.sqrt(areas[idx])
-        B = polynomial_basis(sample_points[idx], degree)  # orthonormal in the plain sum ...
-        # ... so orthonormalise again in the area-weighted one: the columns of root * B span the same space
-        U, s, _ = np.linalg.svd(root[:, None] * B, full_matrices=False)
-        U = U[:, s > 1e-9 * s[0]]
-        R = sp.csr_matrix(U.T) @ sp.diags(root) @ D[idx]  # (m, N): moments of the mismatch
-        R = sp.csr_matrix(R)
+        U = polynomial_basis(sample_points[idx], degree, weights=areas[idx])  # orthonormal in the area metric
+        R = sp.csr_matrix(sp.csr_matrix(U.T) @ sp.diags(np.sqrt(areas[idx])) @ D[idx])  # (m, N): the moments
         out = out + float(gamma_held[p]) * sp.csr_matrix(R.T @ R)
     return sp.csr_matrix(out)
 
