@@ -38,49 +38,50 @@ def basis_derivatives(knots: np.ndarray, degree: int, spans: np.ndarray, u: np.n
     spans = np.asarray(spans, dtype=np.int64)
     p = int(degree)
     m = u.shape[0]
-    ndu = np.zeros((m, p + 1, p + 1))
-    ndu[:, 0, 0] = 1.0
-    left = np.zeros((m, p + 1))
-    right = np.zeros((m, p + 1))
+    # the parameter axis last: every step of the book works on contiguous (m,) rows
+    ndu = np.zeros((p + 1, p + 1, m))
+    ndu[0, 0] = 1.0
+    left = np.zeros((p + 1, m))
+    right = np.zeros((p + 1, m))
     for j in range(1, p + 1):
-        left[:, j] = u - knots[spans + 1 - j]
-        right[:, j] = knots[spans + j] - u
+        left[j] = u - knots[spans + 1 - j]
+        right[j] = knots[spans + j] - u
         saved = np.zeros(m)
         for r in range(j):
-            ndu[:, j, r] = right[:, r + 1] + left[:, j - r]  # knot differences (lower triangle)
-            temp = ndu[:, r, j - 1] / ndu[:, j, r]
-            ndu[:, r, j] = saved + right[:, r + 1] * temp  # basis functions (upper triangle)
-            saved = left[:, j - r] * temp
-        ndu[:, j, j] = saved
+            ndu[j, r] = right[r + 1] + left[j - r]  # knot differences (lower triangle)
+            temp = ndu[r, j - 1] / ndu[j, r]
+            ndu[r, j] = saved + right[r + 1] * temp  # basis functions (upper triangle)
+            saved = left[j - r] * temp
+        ndu[j, j] = saved
 
-    ders = np.zeros((m, n_deriv + 1, p + 1))
-    ders[:, 0, :] = ndu[:, :, p]
+    ders = np.zeros((n_deriv + 1, p + 1, m))
+    ders[0] = ndu[:, p]
     nd = min(n_deriv, p)
     for r in range(p + 1):
-        a = np.zeros((2, m, p + 1))
-        a[0, :, 0] = 1.0
+        a = np.zeros((2, p + 1, m))
+        a[0, 0] = 1.0
         s1, s2 = 0, 1
         for k in range(1, nd + 1):
             d = np.zeros(m)
             rk, pk = r - k, p - k
             if r >= k:
-                a[s2, :, 0] = a[s1, :, 0] / ndu[:, pk + 1, rk]
-                d += a[s2, :, 0] * ndu[:, rk, pk]
+                a[s2, 0] = a[s1, 0] / ndu[pk + 1, rk]
+                d += a[s2, 0] * ndu[rk, pk]
             j1 = 1 if rk >= -1 else -rk
             j2 = k - 1 if r - 1 <= pk else p - r
             for j in range(j1, j2 + 1):
-                a[s2, :, j] = (a[s1, :, j] - a[s1, :, j - 1]) / ndu[:, pk + 1, rk + j]
-                d += a[s2, :, j] * ndu[:, rk + j, pk]
+                a[s2, j] = (a[s1, j] - a[s1, j - 1]) / ndu[pk + 1, rk + j]
+                d += a[s2, j] * ndu[rk + j, pk]
             if r <= pk:
-                a[s2, :, k] = -a[s1, :, k - 1] / ndu[:, pk + 1, r]
-                d += a[s2, :, k] * ndu[:, r, pk]
-            ders[:, k, r] = d
+                a[s2, k] = -a[s1, k - 1] / ndu[pk + 1, r]
+                d += a[s2, k] * ndu[r, pk]
+            ders[k, r] = d
             s1, s2 = s2, s1
     factor = float(p)
     for k in range(1, nd + 1):
-        ders[:, k, :] *= factor
+        ders[k] *= factor
         factor *= p - k
-    return ders
+    return ders.transpose(2, 0, 1)  # (m, n_deriv + 1, p + 1), a view
 
 
 def distinct_spans(knots: np.ndarray) -> np.ndarray:

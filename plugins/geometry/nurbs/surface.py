@@ -180,19 +180,45 @@ class NurbsSurface(Part):
         iv = sv[:, None] - pv + np.arange(pv + 1)
         return Nu, Nv, iu, iv
 
+    def _homogeneous_derivatives(self, Nu: np.ndarray, Nv: np.ndarray, iu: np.ndarray, iv: np.ndarray,
+                                 order: int) -> dict:
+        """{(k, l): (m, 4) d^(k+l) Sw / du^k dv^l} of the homogeneous surface ``Sw = sum N_a N_b Pw_ab``.
+
+        Nu, Nv (m, order+1, p+1) and iu, iv (m, p+1) from :meth:`_local`. The sums run over v first, then
+        over u, one local control point at a time (gathered as (m, 4) rows of the flattened net): the
+        same products in the same order as the tensor contraction, without the (m, pu+1, pv+1, 4) copy.
+        """
+        nv = self._pw.shape[1]
+        flat = self._pw.reshape(-1, 4)
+        base = iu[:, 0] * nv + iv[:, 0]  # (m,) flat index of each point's first local control point
+        pu1, pv1 = iu.shape[1], iv.shape[1]
+        # T[l][a] = sum_b Nv[:, l, b] Pw[iu_a, iv_b]: (m, 4)
+        T: list[list] = [[None] * pu1 for _ in range(order + 1)]
+        for a in range(pu1):
+            for b in range(pv1):
+                P = flat[base + (a * nv + b)]
+                for l in range(order + 1):
+                    term = Nv[:, l, b, None] * P
+                    if b == 0:
+                        T[l][a] = term
+                    else:
+                        T[l][a] += term
+        A = {}
+        for l in range(order + 1):
+            for k in range(order + 1 - l):
+                acc = Nu[:, k, 0, None] * T[l][0]
+                for a in range(1, pu1):
+                    acc += Nu[:, k, a, None] * T[l][a]
+                A[k, l] = acc
+        return A
+
     def _params(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         u, v = np.broadcast_arrays(np.asarray(u, dtype=float), np.asarray(v, dtype=float))
         return u.reshape(-1), v.reshape(-1)
 
     def _all_derivatives(self, u: np.ndarray, v: np.ndarray, order: int) -> dict:
         """{(k, l): (m, 3) d^(k+l) S / du^k dv^l} for k + l <= order (P&T A4.4)."""
-        Nu, Nv, iu, iv = self._local(u, v, order)
-        local = self._pw[iu[:, :, None], iv[:, None, :]]  # (m, pu+1, pv+1, 4)
-        A = {}
-        for l in range(order + 1):
-            T = np.einsum("mabc,mb->mac", local, Nv[:, l])
-            for k in range(order + 1 - l):
-                A[k, l] = np.einsum("ma,mac->mc", Nu[:, k], T)
+        A = self._homogeneous_derivatives(*self._local(u, v, order), order)
         w = {kl: a[:, 3] for kl, a in A.items()}
         S: dict = {}
         for k in range(order + 1):
@@ -210,9 +236,7 @@ class NurbsSurface(Part):
     def evaluate(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(m, 3) surface points at parameters ``u, v`` (broadcast, flattened)."""
         u, v = self._params(u, v)
-        Nu, Nv, iu, iv = self._local(u, v, 0)
-        local = self._pw[iu[:, :, None], iv[:, None, :]]
-        h = np.einsum("ma,mac->mc", Nu[:, 0], np.einsum("mabc,mb->mac", local, Nv[:, 0]))
+        h = self._homogeneous_derivatives(*self._local(u, v, 0), 0)[0, 0]
         return h[:, :3] / h[:, 3:]
 
     def derivatives(self, u: np.ndarray, v: np.ndarray, order: int = 1) -> tuple[np.ndarray, ...]:
