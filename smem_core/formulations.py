@@ -5,7 +5,9 @@ is filled from it before the defaults (keys the scene sets win). ``convergent`` 
 formulation that converges under refinement on slab beams and on curved multi-patch models
 (docs/convergence.md). ``paper`` is the Shape Matching Element Method as published: one polynomial per
 part, flow origins, linear ray-cast weights, the blended-map error term and the plain ray-cast rule (its volumes
-as the rays give them, without moment fitting).
+as the rays give them, without moment fitting). ``coupling.surface``: what the writers write and contact touches,
+each part's NURBS fit of the deformation map (convergent) or the control points as solved (paper, whose blend
+error term ties them to the map).
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ FORMULATIONS: dict[str, dict[str, object]] = {
         "kinematics.weights": {"type": "raycast_smooth", "cutoff_scale": 1.0, "threshold": 0.0, "rule": "enclosing"},
         "quadrature": {"type": "raycast_aligned", "cells_per_part": 4, "points_per_interval": 8},
         "coupling.error": "kernel",
+        "coupling.surface": "map",
     },
     "paper": {
         "kinematics.fit": "per_part",
@@ -26,6 +29,7 @@ FORMULATIONS: dict[str, dict[str, object]] = {
         "kinematics.weights": {"type": "raycast_linear"},
         "quadrature": {"type": "raycast", "moment_fit": False},
         "coupling.error": "blend",
+        "coupling.surface": "control_points",
     },
 }
 

@@ -337,13 +337,16 @@ def _validate_bodies(data: dict, source: str, registry: Registry, base_dir: Path
                 problems.append((at + path[1:], msg))
             elif (path, msg) not in shared:
                 shared.append((path, msg))
-    if not problems and not shared and "error" not in (data.get("coupling") or {}):
-        # the error term is one for the scene: the bodies' formulations must agree on its default
-        errors = [apply_formulation(split_body(data, i))["coupling"]["error"] for i in range(len(bodies))]
-        if len(set(errors)) > 1:
-            shared.append(("$.coupling.error", "the bodies' kinematics.formulation ask for different error terms ("
-                           + ", ".join(f"{n}: {e}" for n, e in zip(names, errors))
-                           + "); set coupling.error (blend, own or kernel) for all bodies"))
+    for key, what, choices in (("error", "error terms", "blend, own or kernel"),
+                               ("surface", "surfaces", "map or control_points")):
+        if problems or shared or key in (data.get("coupling") or {}):
+            continue
+        # the coupling is one for the scene: the bodies' formulations must agree on its defaults
+        chosen = [apply_formulation(split_body(data, i))["coupling"][key] for i in range(len(bodies))]
+        if len(set(chosen)) > 1:
+            shared.append((f"$.coupling.{key}", f"the bodies' kinematics.formulation ask for different {what} ("
+                           + ", ".join(f"{n}: {e}" for n, e in zip(names, chosen))
+                           + f"); set coupling.{key} ({choices}) for all bodies"))
     return problems + shared
 
 

@@ -119,6 +119,16 @@ SECTIONS: dict[str, dict[str, Param]] = {
             "kappa; docs/convergence.md). Default: from kinematics.formulation",
             default=FORMULATIONS[DEFAULT]["coupling.error"], choices=("blend", "own", "kernel"),
         ),
+        "surface": Param(
+            "string", "the surface the writers write and the contact terms touch: map (per part, the NURBS surface "
+            "that fits the deformation map best over the part's surface samples, area-weighted, prescribed control "
+            "points kept: the body the mechanics moves) or control_points (the control points as solved; with the "
+            "kernel error term nothing ties them to the map, and a contact moves them along motions the map "
+            "barely carries: a block on a slope had them 1.1 cm inside the plane while its map stayed 0.74 mm "
+            "above). Default: from kinematics.formulation (convergent: map; paper: control_points, whose blend "
+            "error term ties them to the map)",
+            default=FORMULATIONS[DEFAULT]["coupling.surface"], choices=("map", "control_points"),
+        ),
         "kappa_held": Param(
             "number", "with error = own or kernel: the held parts' term gamma_D = kappa_held E / l_p (l_p: the "
             "part's size); a penalty that acts as a constraint from 1e4 on with held = moments",

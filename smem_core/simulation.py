@@ -280,7 +280,7 @@ def build_system(scene, disc: Discretisation | None = None, *, cache: bool = Tru
             disc, loads=sc.stages("loads"),
             kappa=float(coupling["kappa"]), kappa_mass=None if coupling["kappa_mass"] is None else float(coupling["kappa_mass"]),
             length=coupling["length"], error=coupling["error"],
-            kappa_held=float(coupling["kappa_held"]), held=str(coupling["held"]),
+            kappa_held=float(coupling["kappa_held"]), held=str(coupling["held"]), surface=str(coupling["surface"]),
             terms=sc.stages("terms"), load_model=lambda: load_model(sc, origin), base_dir=str(sc.base_dir),
             **per_body,
         )
@@ -419,12 +419,14 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
 
     def write_frame(k: int, st: State) -> None:
         qm, vm = (st.q.reshape(-1, 3) / unit + origin).reshape(np.shape(st.q)), st.v / unit
+        # the writers get the body's surface (coupling.surface); the checkpoint keeps the state as solved
+        qs = (system.surface_points(st.q).reshape(-1, 3) / unit + origin).reshape(np.shape(st.q))
         forces = [(X / unit + origin, f) for X, f in system.terms.surface_forces(np.asarray(st.q).reshape(-1))] \
             if system.terms else []
         for w in writers:
             w.point_forces = forces
             with stage(f"writer:{w.type}"):
-                w.write_frame(k, st.t, qm)
+                w.write_frame(k, st.t, qs)
         extra = {"monitor_work_abs": np.asarray(monitor.work_abs)} if monitor is not None else {}
         run.frame_done(k, st.t, {"q": qm, "v": vm, "origin": origin, **st.arrays(), **extra,
                                  **system.terms.lagged_arrays()})

@@ -134,3 +134,24 @@ def test_an_obstacle_mesh_standing_on_a_plane_adds_no_contact():
     q0 = system.q0.reshape(-1)
     assert term.report(q0)["contacts"] == 0 and term.value(q0) == 0.0
     assert np.all(term.gradient(q0) == 0.0)
+
+
+def test_a_ball_faster_than_the_wall_is_thick_does_not_pass_through_it_in_one_step():
+    """scenes/ball_at_wall.json thrown at 8 m/s with dt = 0.1 s, no gravity and no floor: the predictor q + dt v
+    lies wholly behind the 0.1 m wall (x from 0.4 to 0.5 m; the ball's surface would span 0.7 ... 0.9 m), where
+    no surface crosses another, yet the way to it passes through the wall. Newton starts where the way is free,
+    so the ball ends in front of the wall."""
+    scene = json.loads((SCENES / "ball_at_wall.json").read_text())
+    scene.update(initial_velocity=[8.0, 0.0, 0.0], loads=[], output=[])
+    scene["terms"][0].pop("planes")
+    scene["terms"][0]["obstacles"][0]["path"] = str(SCENES / "models" / "wall.obj")
+    scene["integrator"]["dt"] = 0.1
+    system, _ = build_system(scene, cache=False)
+    term = system.terms.terms[0]
+    integ = make_stage("integrator", scene["integrator"])
+    integ.setup(system, 1)
+    state = integ.step(system, integ.initial_state(system))
+    x = term._vertices(state.q.reshape(-1))[: term.n_model, 0]
+    assert x.max() < 0.4  # in front of the wall's near face
+    assert x.max() > 0.35  # and it got there (0.3 m from its start)
+    assert integ.info(system)["predictor_truncations"] == 1

@@ -13,7 +13,8 @@ step; linear material, so one Newton step).
 
 Writes ``benchmarks/results/convergence/surface_gaps.json`` (one row per formulation and slab count:
 config, slabs, error (tip of the deformation map at (L, 0, 0) against the 3-D reference), max_gap_over_tip,
-mean_gap_over_tip) and prints the table.
+mean_gap_over_tip of the control points as solved, and written_max_gap_over_tip, written_mean_gap_over_tip
+of the surface the writers write, ``coupling.surface``) and prints the table.
 """
 from __future__ import annotations
 
@@ -59,7 +60,9 @@ def scene(slabs: int, kinematics: dict | None, quad: dict | None = None) -> dict
 
 
 def solve(d: dict):
-    """``(km, q)``: the scene's kinematic model and its solved control points (N, 3) [m] (model-local)."""
+    """``(km, q, qs)``: the scene's kinematic model, its solved control points (N, 3) [m] (model-local) and
+    those of the surface the writers write (``coupling.surface``: the same for the paper's formulation, each
+    part's fit of the deformation map for the default)."""
     from smem_core.dynamics.discretisation import Discretisation
     from smem_core.pipeline import build
     from smem_core.scene import load_scene
@@ -71,7 +74,8 @@ def solve(d: dict):
     integ = sc.stage("integrator")
     integ.setup(system, 1)
     state = integ.step(system, integ.initial_state(system))
-    return km, np.asarray(state.q, dtype=float).reshape(-1, 3)
+    q = np.asarray(state.q, dtype=float).reshape(-1, 3)
+    return km, q, np.asarray(system.surface_points(q), dtype=float)
 
 
 def interface_gaps(parts, offsets, q0: np.ndarray, q: np.ndarray, n: int = 11) -> dict:
@@ -114,13 +118,16 @@ def main() -> int:
     rows = []
     for name, kin in FORMULATIONS.items():
         for n in SLABS:
-            km, q = solve(scene(n, kin, quadrature(name, n)))
+            km, q, qs = solve(scene(n, kin, quadrature(name, n)))
             centre = np.array([[L, 0.0, 0.0]]) - np.asarray(km.origin, dtype=float)
             u_c = km.deform(q, centre)[0] - centre[0]
             g = interface_gaps(km.model.parts, km.model.offsets(), km.q0, q)
-            rows.append({"config": name, "slabs": n, "error": float(-u_c[1] / REF_TIP - 1.0), **g})
-            print(f"{name:10s} N={n:2d} tip {100 * rows[-1]['error']:+6.2f} %  "
-                  f"gap max {100 * g['max_gap_over_tip']:.2f} %  mean {100 * g['mean_gap_over_tip']:.2f} % of the tip",
+            w = interface_gaps(km.model.parts, km.model.offsets(), km.q0, qs)
+            rows.append({"config": name, "slabs": n, "error": float(-u_c[1] / REF_TIP - 1.0), **g,
+                         **{f"written_{k}": v for k, v in w.items()}})
+            print(f"{name:10s} N={n:2d} tip {100 * rows[-1]['error']:+6.2f} %  solved: gap max "
+                  f"{100 * g['max_gap_over_tip']:.2f} %  mean {100 * g['mean_gap_over_tip']:.2f} %; written: max "
+                  f"{100 * w['max_gap_over_tip']:.2f} %  mean {100 * w['mean_gap_over_tip']:.2f} % of the tip",
                   flush=True)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(rows, indent=1) + "\n")

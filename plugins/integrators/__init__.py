@@ -12,7 +12,9 @@
 - ``newton_euler``: backward Euler as the minimisation of
   ``1/(2 h^2) |q+ - q - h v|_M^2 + V(q+)``, Newton's method on PSD-projected
   Hessians with a backtracking line search, to a relative tolerance. Newton starts
-  at the predictor ``q + h v``; where that inverts points (the energy is +inf or not
+  at the predictor ``q + h v``; where the scene's terms bound steps (contact) it is cut to the
+  collision-free fraction of the way from q, and replaced by q where the residual is smaller there
+  (both counted in ``predictor_truncations``); where it inverts points (the energy is +inf or not
   finite there) it starts at ``q`` instead (counted in ``predictor_fallbacks``).
 - ``quasi_static``: equilibrium ``min V(q)`` with the loads applied in
   ``steps`` increments, each solved by the same Newton iteration.
@@ -216,6 +218,20 @@ def _residual_noise(gradient, x, fd, gf) -> float:
     return float(np.linalg.norm(g2[fd] - gf))
 
 
+def _solve_or_at_floor(solver, H, gf, what: str) -> tuple[np.ndarray, int]:
+    """``(-H^-1 gf, 0)`` by the cached Cholesky solver, or where its factorisation fails ``(d, 1)`` from the
+    rounding-floor solve: round-off at the matrix's floor (motions no term resists and no load drives, e.g.
+    fits that cancel in the blend) is solved, a truly free motion under load is still refused (by the floor
+    solve's residual: :func:`smem_core.linalg.solve_at_rounding_floor`)."""
+    try:
+        return -solver.solve(H, gf), 0
+    except SingularMatrixError as exc:
+        try:
+            return -solve_at_rounding_floor(H, gf, what=what), 1
+        except SingularMatrixError:
+            raise exc from None
+
+
 def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step, what, singular_advice,
             line_search=True, project_fallback=True, step_bound=None):
     """Minimise ``objective`` over the free DOFs ``fd`` of x (others held), from x.
@@ -264,24 +280,20 @@ def _newton(system, x, fd, objective, gradient, hessian, *, tol, max_iter, step,
                             "reduce dt (or use more load steps), raise max_iterations, or loosen the tolerance")
         try:
             d = None
-            H = hessian(x, False)
             try:
-                d = -solver.solve(H, gf)
-            except SingularMatrixError as exc:
-                # round-off at the matrix's floor (motions no term resists and no load drives, e.g. fits that
-                # cancel in the blend) or a truly free motion: the floor solve tells them apart by its residual
-                try:
-                    d = -solve_at_rounding_floor(H, gf, what=f"the Hessian of {what}")
-                    floor_solves += 1
-                except SingularMatrixError:
-                    if not project_fallback:
-                        raise exc from None
+                d, at_floor = _solve_or_at_floor(solver, hessian(x, False), gf, f"the Hessian of {what}")
+                floor_solves += at_floor
+            except SingularMatrixError:
+                if not project_fallback:
+                    raise
             if d is not None and not float(gf @ d) < 0:
                 d = None  # the exact Hessian is indefinite along its own step
             if d is None:
                 if not project_fallback:
                     raise SingularMatrixError(f"the Hessian of {what} gives no descent direction (indefinite)")
-                d = -projected_solver.solve(hessian(x, True), gf)
+                d, at_floor = _solve_or_at_floor(projected_solver, hessian(x, True), gf,
+                                                 f"the projected Hessian of {what}")
+                floor_solves += at_floor
                 projected_iterations += 1
         except SingularMatrixError as exc:
             raise StepError(step, f"{what}: {exc}", singular_advice) from None
@@ -362,6 +374,21 @@ class NewtonEuler(Integrator):
             return inert + pot, float(np.linalg.norm(inert[fd]) + np.linalg.norm(pot[fd])
                                       + np.linalg.norm(system.external_force()[fd]))
 
+        truncated = False
+        if system.terms.bounds_steps:
+            # energy terms that bound steps (contact): the predictor only as far as the way from q to it is free
+            # (a predictor past a thin obstacle is no start), and q instead where its residual is smaller (a
+            # predictor at round-off from touching has a barrier force of 1e13 N there, whose own round-off ends
+            # Newton early)
+            start = q.copy()
+            if cd.size:
+                start[cd] = Qc.reshape(-1)
+            a = float(system.max_step(start, x - start))
+            if a < 1.0:
+                x, truncated = start + max(a, 0.0) * (x - start), True
+            if _valid_start(system, x) and _valid_start(system, start) and \
+                    np.linalg.norm(gradient(start)[0][fd]) < np.linalg.norm(gradient(x)[0][fd]):
+                x, truncated = start, True
         fallback = not _valid_start(system, x)
         if fallback:
             # the predictor q + dt v inverts points (energy +inf there): start from the previous
@@ -376,6 +403,7 @@ class NewtonEuler(Integrator):
         totals = _totals(ws)
         totals["predictor_fallbacks"] = totals.get("predictor_fallbacks", 0) + int(fallback)
         totals["last_predictor_fallback"] = fallback
+        totals["predictor_truncations"] = totals.get("predictor_truncations", 0) + int(truncated)
         x, info = _newton(system, x, fd, objective, gradient, lambda y, p: system.matrix_free(y, ih2, 1.0, p),
                           tol=float(self.config["tolerance"]), max_iter=int(self.config["max_iterations"]), step=k1,
                           what="backward Euler", project_fallback=project, step_bound=system.max_step,

@@ -48,6 +48,8 @@ from .terms import TermContext, TermSum
 #: squeezed between plates had them at 1036 Hz, below its first physical mode, 1296 Hz)
 KAPPA = 1.0
 KAPPA_MASS = 0.1
+#: the choices of ``coupling.surface`` (:meth:`MechanicalSystem.surface_points`)
+SURFACES = ("map", "control_points")
 KAPPA_MASS_KERNEL = 1e-3
 
 
@@ -114,13 +116,15 @@ class MechanicalSystem:
     terms: TermSum = field(default_factory=lambda: TermSum([], 0))
     #: (N, 3) velocities of the control points at t = 0 [m/s] (zero unless the scene gives an initial motion)
     v0: np.ndarray | None = None
+    #: what :meth:`surface_points` gives: "map" (the NURBS fit of the deformation map) or "control_points"
+    surface: str = "control_points"
     _cache: dict = field(default_factory=dict, repr=False)
 
     # ------------------------------------------------------------------ building
     @classmethod
     def build(cls, disc: Discretisation, materials: Sequence, loads: Sequence = (), conditions: Sequence = (), *,
               kappa: float = KAPPA, kappa_mass: float | None = None, length: float | None = None,
-              error: str = "blend", kappa_held: float = 1e4, held: str = "moments",
+              error: str = "blend", kappa_held: float = 1e4, held: str = "moments", surface: str = "control_points",
               where: dict | None = None, terms: Sequence = (),
               load_model=None, base_dir: str | None = None, initial_velocity=None,
               initial_angular_velocity=None, bodies: Sequence[BodySetup] | None = None) -> "MechanicalSystem":
@@ -131,6 +135,9 @@ class MechanicalSystem:
         lists for messages (defaults ``$.materials``, ``$.loads``, ``$.boundary_conditions``, ``$.terms``).
         terms: the scene's :class:`~smem_core.stages.term.Term` stages, bound here; ``load_model``: a
         callable returning the model (for terms that need its surfaces); ``base_dir``: the scene's folder.
+        surface: what :meth:`surface_points` gives the writers and the contact terms: ``"map"`` (each part's
+        least-squares NURBS fit of the deformation map, :mod:`smem_core.kinematics.surface_fit`) or
+        ``"control_points"`` (q as solved).
         initial_velocity [m/s] / initial_angular_velocity [rad/s] (3,): the rigid motion of the model at t = 0
         (about its centre of mass): the free control points' velocities at t = 0 (an affine map of the control
         points is the same map of the surfaces).
@@ -148,6 +155,8 @@ class MechanicalSystem:
         for name, val in (("kappa", kappa), ("kappa_mass", kappa_mass)):
             if not (np.isfinite(val) and val >= 0):
                 raise SmemError(f"{where['coupling']}.{name}: must be a finite number >= 0, got {val!r}")
+        if surface not in SURFACES:
+            raise SmemError(f"{where['coupling']}.surface: {surface!r} is not one of {', '.join(map(repr, SURFACES))}")
         unit = float(disc.unit)
         dm = disc.in_metres()
         N, k = dm.n_control_points, dm.n_points
@@ -326,15 +335,39 @@ class MechanicalSystem:
                      coupling=coupling, mass_rho=mass_rho, E_gamma=E_gamma, E_mu=E_mu, mass_scalar=mass_scalar,
                      f_ext=f_ext, prescriptions=prescriptions, fixed=fixed, free=free, gamma=gamma, mu=mu,
                      kappa=float(kappa), kappa_mass=float(kappa_mass), length=l_m, report=report,
-                     terms=TermSum(terms, 3 * N), v0=v0)
+                     terms=TermSum(terms, 3 * N), v0=v0, surface=surface)
+        report["surface"] = surface
         if terms:
             ctx = TermContext(disc=dm, disc_model=disc, unit=unit, length=l_m, force_scale=system.force_scale,
                               youngs_modulus=float(E_pt @ v / v.sum()), mass_kg=float(rho @ v), fixed=fixed,
-                              load_model=load_model, base_dir=base_dir)
+                              load_model=load_model, base_dir=base_dir, surface_operator=system.surface_operator)
             for i, term in enumerate(terms):
                 term.bind(ctx, f"{where['terms']}[{i}]")
             report["terms"] = [t.type for t in terms]
         return system
+
+    # ------------------------------------------------------------------ the body's surface
+    def surface_operator(self) -> sp.csr_matrix | None:
+        """R (N, N) CSR with the written surface's control points ``R q`` (built once, on first use), or None
+        where the surface is the control points as solved (``surface`` "control_points")."""
+        if self.surface == "control_points":
+            return None
+        if "surface" not in self._cache:
+            from ..kinematics.surface_fit import surface_fit_operator
+
+            d = self.disc
+            self._cache["surface"] = surface_fit_operator(d.J, d.Sq, d.sample_areas, d.sample_parts,
+                                                          d.part_offsets, self.fixed)
+        return self._cache["surface"]
+
+    def surface_points(self, q: np.ndarray) -> np.ndarray:
+        """Control points [m] of the body's surface for control points q [m] (N, 3) or flat (3N,), same shape:
+        q itself, or with ``surface`` "map" each part's NURBS fit of the deformation map (prescribed points
+        kept)."""
+        R = self.surface_operator()
+        if R is None:
+            return q
+        return np.asarray(R @ np.asarray(q, dtype=float).reshape(-1, 3)).reshape(np.shape(q))
 
     # ------------------------------------------------------------------ sizes and DOF maps
     @property

@@ -34,6 +34,9 @@ class TermContext:
     load_model:   returns the model (:class:`~smem_core.geometry.Model`, model units) the
                   discretisation was built from; called only by terms that need the surfaces
     base_dir:     the scene file's folder (relative file paths in a term's parameters are relative to it)
+    surface_operator: returns R (N, N) sparse, the control points ``R q`` of the body's surface
+                  (``coupling.surface`` "map": each part's NURBS fit of the deformation map), or None for q
+                  itself; :meth:`surface_mesh` applies it
     """
 
     disc: Discretisation
@@ -46,6 +49,7 @@ class TermContext:
     fixed: np.ndarray
     load_model: Callable[[], object] | None = None
     base_dir: str | None = None
+    surface_operator: Callable[[], object] | None = None
 
     @property
     def n_dofs(self) -> int:
@@ -65,17 +69,20 @@ class TermContext:
         return self.load_model()
 
     def surface_mesh(self, resolution: int = 4):
-        """The model's tessellation as a fixed linear map of the control points:
+        """The body's surface tessellated, as a fixed linear map of the control points:
         ``(basis (nv, N) CSR, triangles (nt, 3) int, rest vertices (nv, 3) [m])``, vertices ``= basis @ Q``
-        for control points Q (N, 3) in metres (rational weights stay fixed). ``resolution``: subdivisions
-        per knot span."""
+        for control points Q (N, 3) in metres: the NURBS basis at the tessellation's parameters (rational
+        weights stay fixed), times R where the system's surface is the fit of the map (``surface_operator``).
+        ``resolution``: subdivisions per knot span."""
         from ..geometry import ModelMesh
 
         mesh = ModelMesh(self.model, int(resolution))
         if mesh.basis.shape[1] != self.disc.n_control_points:
             raise SmemError(f"the model has {mesh.basis.shape[1]} control points but the discretisation "
                             f"{self.disc.n_control_points}: they do not belong together")
-        return mesh.basis, mesh.triangles, np.asarray(mesh.basis @ self.disc.q0)
+        R = None if self.surface_operator is None else self.surface_operator()
+        B = mesh.basis if R is None else sp.csr_matrix(mesh.basis @ R)
+        return B, mesh.triangles, np.asarray(mesh.basis @ self.disc.q0)
 
 
 class TermSum:
