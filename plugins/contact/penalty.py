@@ -42,7 +42,6 @@ class PenaltyPlanes(Term):
         self.surface = contact_surface(ctx, self.config["resolution"], where)
         k = self.config["stiffness"]
         self.k = float(1e3 * ctx.youngs_modulus / ctx.length if k is None else k)
-        self.Bk = sp.kron(self.surface.basis, sp.identity(3), format="csr")
 
     def set_time(self, t_end):
         """Planes with a velocity or keyframes move to where they are at ``t_end``."""
@@ -71,14 +70,19 @@ class PenaltyPlanes(Term):
         return -self.surface.to_dofs(self.vertex_forces(q))
 
     def hessian(self, q, project=False):
-        d, x = self._depths(q)
-        nv = x.shape[0]
-        blocks = np.zeros((nv, 3, 3))
+        """``sum over planes of (B_a^T diag(k a) B_a) (x) n n^T`` over the active (penetrating) vertices a only:
+        a row of B touches many control points where the surface is the fit of the map (coupling.surface)."""
+        d, _ = self._depths(q)
+        B = self.surface.basis
+        N = B.shape[1]
+        H = sp.csr_matrix((3 * N, 3 * N))
         for (p, n), dk in zip(self.planes, d):
-            active = dk > 0
-            blocks[active] += (self.k * self.surface.areas[active])[:, None, None] * np.outer(n, n)
-        D = sp.bsr_matrix((blocks, np.arange(nv), np.arange(nv + 1)), shape=(3 * nv, 3 * nv))
-        return sp.csr_matrix(self.Bk.T @ (D @ self.Bk))
+            active = np.flatnonzero(dk > 0)
+            if active.size:
+                Ba = B[active]
+                S = Ba.T @ sp.diags(self.k * self.surface.areas[active]) @ Ba
+                H = H + sp.kron(S, np.outer(n, n), format="csr")
+        return sp.csr_matrix(H)
 
     def surface_forces(self, q):
         """The penalty forces on the contact surface's vertices [N], at their rest positions."""
