@@ -6,7 +6,9 @@ kernel calls :func:`ensure_taichi` first. The backend is, in order: the
 :func:`~smem_core.simulation.simulate`), ``cpu``. ``SMEM_THREADS`` sets the CPU
 threads. Kernels always run in double precision (f64): a backend or device
 without f64, or an arch the machine lacks, is a :class:`~smem_core.errors.SmemError`
-(taichi itself would fall back to the CPU silently). The sparse solves run on
+(taichi itself would fall back to the CPU silently), and without taichi's fast math:
+kernels round as IEEE arithmetic does, each operation as written (no fused multiply-adds, no
+reordering), so a kernel that mirrors a numpy computation reproduces it bit for bit. The sparse solves run on
 the CPU (SciPy) on every arch; the per-point kernels and the ray caster run on it.
 """
 from __future__ import annotations
@@ -79,7 +81,8 @@ def ensure_taichi(arch: str | None = None) -> None:
         if name == "gpu" and len(have) == 1 or name not in ("gpu", *have):
             raise ArchError(f"arch {name!r}: this machine has no usable {name} backend (taichi finds: "
                             f"{', '.join(have)}); set SMEM_ARCH or runtime.arch to one of those")
-    kwargs = dict(arch=getattr(ti, name), default_fp=ti.f64, default_ip=ti.i32, offline_cache=True)
+    kwargs = dict(arch=getattr(ti, name), default_fp=ti.f64, default_ip=ti.i32, offline_cache=True,
+                  fast_math=False)
     threads = os.environ.get("SMEM_THREADS")
     if threads:
         kwargs["cpu_max_num_threads"] = int(threads)  # CPU backend only; the CPU side of a GPU run too

@@ -20,10 +20,13 @@ from smem_core.errors import GeometryError
 from smem_core.geometry import Part, Samples, Tessellation
 
 from .basis import basis_derivatives, distinct_spans, find_spans
+from .newton_kernel import DONE, MAX_DEGREE, newton_closest_kernel
 from .rules import rule_nodes
 
 #: |x_u x x_v| below this fraction of max(|x_u|, |x_v|)^2 counts as a degenerate point
 _DEGENERATE = 1e-10
+#: closest-point batches of at least this many points run the Newton iterations in a compiled kernel
+KERNEL_MIN_POINTS = 64
 
 
 class NurbsSurface(Part):
@@ -422,7 +425,7 @@ class NurbsSurface(Part):
             x = np.array(seeds, dtype=float).reshape(-1, 2)
             if x.shape[0] != X.shape[0]:
                 raise ValueError(f"seeds must have shape ({X.shape[0]}, 2), got {np.shape(seeds)}")
-        x = _newton_closest(self, X, x)
+        x = newton_closest(self, X, x)
         return self.evaluate(x[:, 0], x[:, 1]), x
 
 
@@ -509,6 +512,25 @@ def _newton_direction(g, Auu, Auv, Avv, fixed) -> np.ndarray:
     step[only_u, 0] = -g[only_u, 0] / Auu[only_u]
     step[only_v, 1] = -g[only_v, 1] / Avv[only_v]
     return step
+
+
+def newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: int = 100) -> np.ndarray:
+    """:func:`_newton_closest` with the common case in a compiled kernel (the same iterations).
+
+    Batches of at least :data:`KERNEL_MIN_POINTS` points on a surface of degrees up to
+    :data:`~smem_plugins.geometry.nurbs.newton_kernel.MAX_DEGREE` run in the kernel; the points it
+    hands back (a Newton direction without decrease, a pole) go on in numpy from the iteration they
+    reached. Returns (k, 2) parameters.
+    """
+    if X.shape[0] < KERNEL_MIN_POINTS or max(surf.degrees) > MAX_DEGREE:
+        return _newton_closest(surf, X, x, max_iter)
+    box = _ParamBox(surf)
+    bounds = np.concatenate([box.lo, box.hi, box.periodic.astype(float)])
+    x, status = newton_closest_kernel(surf._pw, surf.knots, surf.degrees, bounds, X, x, max_iter)
+    for it in np.unique(status[status != DONE]):
+        rows = np.flatnonzero(status == it)
+        x[rows] = _newton_closest(surf, X[rows], x[rows], max_iter - int(it))
+    return x
 
 
 def _newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: int = 100) -> np.ndarray:
