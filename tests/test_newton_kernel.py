@@ -3,12 +3,17 @@ import numpy as np
 import pytest
 
 from smem_plugins.geometry.generators import cylinder, sphere
-from smem_plugins.geometry.nurbs import newton_kernel
-from smem_plugins.geometry.nurbs.surface import KERNEL_MIN_POINTS, _newton_closest, _ParamBox, newton_closest
+from smem_plugins.geometry.nurbs import newton_kernel, surface
+from smem_plugins.geometry.nurbs.surface import _newton_closest, _ParamBox, newton_closest
 from test_nurbs_surface import random_surface
 
 CENTER = np.array([0.3, -0.2, 0.1])
 RADIUS = 0.7
+
+
+@pytest.fixture(autouse=True)
+def kernel_for_every_batch(monkeypatch):
+    monkeypatch.setattr(surface, "KERNEL_MIN_POINTS", 1)
 
 
 def seeds_with_edges(surf, m: int, rng) -> np.ndarray:
@@ -43,7 +48,6 @@ def test_kernel_reproduces_the_numpy_iterations(name):
     surf = patches()[name]
     rng = np.random.default_rng(7)
     m = 400
-    assert m >= KERNEL_MIN_POINTS  # the batch runs in the kernel
     X = query_points(m, rng, 2.0) if "wavy" not in name else rng.uniform(-0.5, 2.5, (m, 3))
     x0 = seeds_with_edges(surf, m, rng)
     got = newton_closest(surf, X, x0.copy())

@@ -25,8 +25,10 @@ from .rules import rule_nodes
 
 #: |x_u x x_v| below this fraction of max(|x_u|, |x_v|)^2 counts as a degenerate point
 _DEGENERATE = 1e-10
-#: closest-point batches of at least this many points run the Newton iterations in a compiled kernel
-KERNEL_MIN_POINTS = 64
+#: closest-point batches of at least this many points run the Newton iterations in a compiled kernel (its
+#: first use in a process costs about 0.7 s loading it from taichi's cache, 3 s compiling it: numpy takes
+#: about 6 us per point, so smaller batches stay there)
+KERNEL_MIN_POINTS = 8192
 
 
 class NurbsSurface(Part):
