@@ -420,7 +420,8 @@ def _simulate(scene, out, *, resume, overwrite, progress, stop_after_frame, cach
     def write_frame(k: int, st: State) -> None:
         qm, vm = (st.q.reshape(-1, 3) / unit + origin).reshape(np.shape(st.q)), st.v / unit
         # the writers get the body's surface (coupling.surface); the checkpoint keeps the state as solved
-        qs = (system.surface_points(st.q).reshape(-1, 3) / unit + origin).reshape(np.shape(st.q))
+        qs = (system.surface_points(st.q).reshape(-1, 3) / unit + origin).reshape(np.shape(st.q)) if writers \
+            else None
         forces = [(X / unit + origin, f) for X, f in system.terms.surface_forces(np.asarray(st.q).reshape(-1))] \
             if system.terms else []
         for w in writers:
