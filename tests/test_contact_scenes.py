@@ -155,3 +155,41 @@ def test_a_ball_faster_than_the_wall_is_thick_does_not_pass_through_it_in_one_st
     assert x.max() < 0.4  # in front of the wall's near face
     assert x.max() > 0.35  # and it got there (0.3 m from its start)
     assert integ.info(system)["predictor_truncations"] == 1
+
+
+def _feet_radius(system, q) -> float:
+    """Mean distance [m] from the body's vertical axis of the six feet: per leg, the centroid of the written
+    surface's control points of the leg's cap farthest from the axis (the axis through the rest centroid)."""
+    d = system.disc
+    qs = system.surface_points(q.reshape(-1, 3))
+    axis = d.q0[:, :2].mean(axis=0)
+    radii = []
+    for k in range(6):
+        caps = [i for i, n in enumerate(d.part_names) if n.startswith(f"leg{k}:cap")]
+        c = [qs[d.part_offsets[i]:d.part_offsets[i + 1], :2].mean(axis=0) - axis for i in caps]
+        radii.append(max(float(np.hypot(*x)) for x in c))
+    return float(np.mean(radii))
+
+
+def test_the_creature_lands_on_its_feet_and_its_legs_splay():
+    """scenes/creature_drop.json, its first 16 steps: it falls 1.1 cm, lands on its six feet (contacts, every
+    written surface point above the ground) and the load on the feet of its down-tilted legs pushes them out
+    (measured: from 0.465 to 0.493 m from the axis by step 15; asserted: more than 1 cm out)."""
+    scene = json.loads((SCENES / "creature_drop.json").read_text())
+    scene["output"] = []
+    system, _ = build_system(scene, cache=False)
+    term = system.terms.terms[0]
+    integ = make_stage("integrator", scene["integrator"])
+    steps = 16
+    integ.setup(system, steps)
+    state = integ.initial_state(system)
+    r0 = _feet_radius(system, state.q)
+    contacts = 0
+    for _ in range(steps):
+        state = integ.step(system, state)
+        q = state.q.reshape(-1)
+        assert term.invalid(q) is None
+        assert term.min_distance(q) > 0.0
+        contacts = max(contacts, term.report(q)["contacts"])
+    assert contacts >= 6
+    assert _feet_radius(system, state.q) > r0 + 0.01
