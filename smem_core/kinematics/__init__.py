@@ -6,6 +6,8 @@
 - :mod:`.fitting`: hierarchical shape-matching fits, the sparse operator ``Pi``
 - :mod:`.deformation`: the deformation map ``Gamma`` and its gradient ``G``
 - :mod:`.visibility`: the fit without the motions the deformation map does not carry
+- :mod:`.coupling`: the error-term operators (the held parts' moments)
+- :mod:`.surface_fit`: the written surface, each part's least-squares NURBS fit of the deformation map
 
 The pipeline that runs them is :mod:`smem_core.pipeline`.
 """
