@@ -117,3 +117,33 @@ def test_the_clamp_on_moments_is_saturated_where_the_sample_wise_clamp_keeps_loc
 def test_an_unknown_held_rule_names_its_key(tmp_path, monkeypatch):
     with pytest.raises(SmemError, match=r"coupling\.held"):
         _ball_force(tmp_path, monkeypatch, held="corners")
+
+
+def test_the_factored_quadratic_term_keeps_its_digits_where_the_held_parts_moved_far():
+    """``QuadraticTerm(H, factor=F, rest=R)`` with H = R + F^T F: the same value and gradient as the plain form
+    where u is moderate; and where u is a large motion F does not see plus a small one it does (a held end
+    rotated far, its mismatch small), the value equals 1/2 |F u_small|^2 (mathematics) to 1e-9 relative."""
+    from smem_core.dynamics.energies import QuadraticTerm
+
+    rng = np.random.default_rng(7)
+    N, m = 12, 5
+    z = rng.standard_normal(N)
+    F = rng.standard_normal((m, N))
+    F -= np.outer(F @ z, z) / (z @ z)  # F z = 0: z is a motion the term does not see
+    R = rng.standard_normal((N, N))
+    R = 1e-3 * (R @ R.T)
+    H = R + F.T @ F
+    fact = QuadraticTerm(H, factor=sp.csr_matrix(F), rest=sp.csr_matrix(R))
+    plain = QuadraticTerm(H)
+    u = 1e-2 * rng.standard_normal((N, 3))
+    assert fact.value(u) == pytest.approx(plain.value(u), rel=1e-12)
+    np.testing.assert_allclose(fact.gradient(u), plain.gradient(u), rtol=1e-12, atol=1e-15)
+    w = rng.standard_normal((N, 3))
+    w -= np.outer(z, z @ w) / (z @ z)
+    big = 1e4 * np.outer(z, [1.0, -2.0, 0.5])
+    small = 1e-6 * w
+    only_F = QuadraticTerm(F.T @ F, factor=sp.csr_matrix(F), rest=sp.csr_matrix((N, N)))
+    exact = 0.5 * float(np.sum((F @ small) ** 2))
+    assert only_F.value(big + small) == pytest.approx(exact, rel=1e-9)
+    with pytest.raises(ValueError):
+        QuadraticTerm(H, factor=sp.csr_matrix(F))

@@ -230,14 +230,23 @@ class QuadraticTerm(Energy):
     ``H u``): the same in exact arithmetic, but ``H q`` of absolute positions is pure cancellation far from
     the coordinate origin (a 0.2 m box 1 km away: a spurious rest force of 10 N and energy noise of 1e-6 J,
     which stalls a line search), while ``H u`` is not.
+
+    factor (m, N), optional: part of H given as its factor F, ``H = rest + F^T F`` (``rest`` given with it). Value
+    and gradient then take that part as ``1/2 |F u|^2`` and ``F^T (F u)``: ``u^T F^T F u`` is a difference of
+    numbers ``|u|^2 |F|^2`` large where u is large and F u small (a held end rotated by 160 degrees with
+    kappa_held 1e4: energy noise of 1e-9 J against a line-search floor of 1e-10 J, and Newton stalled).
     """
 
     has_constant_hessian = True
 
-    def __init__(self, H, q0: np.ndarray | None = None):
+    def __init__(self, H, q0: np.ndarray | None = None, factor=None, rest=None):
         self.H = sp.csr_matrix(H, dtype=float)
         self._full: sp.csr_matrix | None = None
         self.Q0 = None if q0 is None else np.asarray(q0, dtype=float).reshape(-1, 3).copy()
+        if (factor is None) != (rest is None):
+            raise ValueError("QuadraticTerm: give factor and rest together (H = rest + factor^T factor)")
+        self.F = None if factor is None else sp.csr_matrix(factor, dtype=float)
+        self.rest = None if rest is None else sp.csr_matrix(rest, dtype=float)
 
     def _u(self, q: np.ndarray) -> np.ndarray:
         Q = np.asarray(q, dtype=float).reshape(-1, 3)
@@ -246,11 +255,17 @@ class QuadraticTerm(Energy):
     @stage("coupling")
     def value(self, q: np.ndarray) -> float:
         U = self._u(q)
-        return 0.5 * float(np.sum(U * (self.H @ U)))
+        if self.F is None:
+            return 0.5 * float(np.sum(U * (self.H @ U)))
+        FU = self.F @ U
+        return 0.5 * float(np.sum(U * (self.rest @ U))) + 0.5 * float(np.sum(FU * FU))
 
     @stage("coupling")
     def gradient(self, q: np.ndarray) -> np.ndarray:
-        return np.asarray(self.H @ self._u(q)).reshape(-1)
+        U = self._u(q)
+        if self.F is None:
+            return np.asarray(self.H @ U).reshape(-1)
+        return np.asarray(self.rest @ U + self.F.T @ (self.F @ U)).reshape(-1)
 
     def hessian(self, q: np.ndarray, project: bool = False) -> sp.csr_matrix:
         if self._full is None:

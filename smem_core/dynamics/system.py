@@ -249,25 +249,27 @@ class MechanicalSystem:
             raise SmemError(f"{where['boundary_conditions']}: every control point is constrained; nothing is left "
                             "to simulate - shrink the regions")
         # error matrices
+        L_held = None  # the held parts' term as its factor, where it has one (E_gamma = rest + L^T L)
         a = dm.sample_areas
         sp_part = dm.sample_parts
         if error in ("own", "kernel"):
-            from ..kinematics.coupling import (gamma_matrix, held_moment_matrix, held_parts, kernel_basis,
+            from ..kinematics.coupling import (gamma_matrix, held_moment_factor, held_parts, kernel_basis,
                                                kernel_complement, part_diagonals)
 
             held_mask = held_parts(dm.part_offsets, fixed)
             gamma_held = float(kappa_held) * E_part / part_diagonals(dm.q0, dm.part_offsets)
             zero = np.zeros_like(gamma)
             if held == "moments":
-                A_held = held_moment_matrix(dm.Sq, dm.J, a, dm.sample_points, sp_part, gamma_held, held_mask,
+                L_held = held_moment_factor(dm.Sq, dm.J, a, dm.sample_points, sp_part, gamma_held, held_mask,
                                             dm.order)
+                A_held = sp.csr_matrix(L_held.T @ L_held)
             elif held == "samples":
                 A_held = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, zero, gamma_held, held_mask)
             else:
                 raise SmemError(f"{where['coupling']}.held: {held!r} is not one of 'moments', 'samples'")
             D = sp.csr_matrix(dm.So - dm.J)
             if error == "own":
-                E_gamma = sp.csr_matrix(gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held_mask) + A_held)
+                E_free = sp.csr_matrix(gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held_mask))
                 E_mu = sp.csr_matrix(D.T @ sp.diags(a * mu[sp_part]) @ D)
             else:
                 A_free = gamma_matrix(dm.So, dm.Sq, dm.J, a, sp_part, gamma, zero, held_mask)
@@ -276,7 +278,7 @@ class MechanicalSystem:
                     # one SVD for both the stiffness and the mass term, over the free control points: a kernel
                     # motion that needs a pinned point is not one a solve can use (with it the answer moved with kappa)
                     K = kernel_basis(dm.Pi, fixed)
-                    E_gamma = sp.csr_matrix(kernel_complement(A_free, K=K)) + A_held
+                    E_free = sp.csr_matrix(kernel_complement(A_free, K=K))
                     # the error's mass acts on the surface modes alone too (gamma / mu is one number per part)
                     E_mu = sp.csr_matrix(kernel_complement(M_free, K=K))
                 else:
@@ -288,8 +290,9 @@ class MechanicalSystem:
                         K = kernel_basis(dm.Pi[r.slice("coefficients"), c], own)
                         Eg.append(sp.csr_matrix(kernel_complement(A_free[c, c], K=K)))
                         Em.append(sp.csr_matrix(kernel_complement(M_free[c, c], K=K)))
-                    E_gamma = sp.csr_matrix(sp.block_diag(Eg, format="csr") + A_held)
+                    E_free = sp.csr_matrix(sp.block_diag(Eg, format="csr"))
                     E_mu = sp.csr_matrix(sp.block_diag(Em, format="csr"))
+            E_gamma = sp.csr_matrix(E_free + A_held)
         elif error == "blend":
             D = sp.csr_matrix(dm.Sq - dm.J)
             E_gamma = sp.csr_matrix(D.T @ sp.diags(a * gamma[sp_part]) @ D)
@@ -301,7 +304,10 @@ class MechanicalSystem:
         mass_rho = sp.csr_matrix(dm.Pi.T @ weighted_gram(dm.Gamma, rho * v) @ dm.Pi)
         mass_scalar = sp.csr_matrix(mass_rho + 2.0 * E_mu)
         elastic = ElasticTerm(dm.G, dm.Pi, v, assignments, q0=dm.q0)
-        coupling = QuadraticTerm(2.0 * E_gamma, dm.q0)
+        if L_held is not None and L_held.shape[0]:
+            coupling = QuadraticTerm(2.0 * E_gamma, dm.q0, factor=np.sqrt(2.0) * L_held, rest=2.0 * E_free)
+        else:
+            coupling = QuadraticTerm(2.0 * E_gamma, dm.q0)
         report = {
             "control_points": N, "dofs": 3 * N, "free_dofs": 3 * int(free.size), "fixed_control_points": int(fixed.size),
             "quadrature_points": k, "samples": int(dm.sample_points.shape[0]), "length_m": l_m,

@@ -140,18 +140,28 @@ def held_moment_matrix(Sq: sp.csr_matrix, J: sp.csr_matrix, areas: np.ndarray, s
 
     Sq, J: (S, N); areas (S,); sample_points (S, 3) [unit]; sample_parts (S,); gamma_held (P,); held (P,) bool.
     """
+    L = held_moment_factor(Sq, J, areas, sample_points, sample_parts, gamma_held, held, degree)
+    return sp.csr_matrix(L.T @ L)
+
+
+def held_moment_factor(Sq: sp.csr_matrix, J: sp.csr_matrix, areas: np.ndarray, sample_points: np.ndarray,
+                       sample_parts: np.ndarray, gamma_held: np.ndarray, held: np.ndarray,
+                       degree: int) -> sp.csr_matrix:
+    """L (m, N) CSR with :func:`held_moment_matrix` ``= L^T L``: the held parts' moments of the mismatch, each
+    row scaled by sqrt(gamma_p). The energy ``|L u|^2`` evaluated through L keeps its digits where the held
+    parts have moved far (a rotated end: ``u^T (L^T L) u`` is then a difference of numbers |u|^2 |L|^2 large)."""
     held = np.asarray(held, dtype=bool)
     N = J.shape[1]
-    out = sp.csr_matrix((N, N))
     D = sp.csr_matrix(Sq - J)
+    rows = []
     for p in np.flatnonzero(held & (np.asarray(gamma_held) > 0)):
         idx = np.flatnonzero(sample_parts == p)
         if idx.size == 0:
             continue
         U = polynomial_basis(sample_points[idx], degree, weights=areas[idx])  # orthonormal in the area metric
-        R = sp.csr_matrix(sp.csr_matrix(U.T) @ sp.diags(np.sqrt(areas[idx])) @ D[idx])  # (m, N): the moments
-        out = out + float(gamma_held[p]) * sp.csr_matrix(R.T @ R)
-    return sp.csr_matrix(out)
+        R = sp.csr_matrix(U.T) @ sp.diags(np.sqrt(areas[idx])) @ D[idx]  # (m, N): the moments
+        rows.append(sp.csr_matrix(np.sqrt(float(gamma_held[p])) * R))
+    return sp.csr_matrix(sp.vstack(rows, format="csr")) if rows else sp.csr_matrix((0, N))
 
 
 #: a kernel direction of Pi is one whose singular value is below this fraction of the largest
