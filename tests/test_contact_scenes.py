@@ -1,7 +1,7 @@
 """The contact scenes of scenes/ behave as mechanics says: the block on a 30-degree slope sticks at mu = 0.6
 (tan 30 deg = 0.577 < 0.6) and slides at Coulomb's acceleration at mu = 0.3, the head-on collision keeps the
-total linear momentum, no state of these runs has surfaces that cross, and the wall obstacle is what its
-script writes."""
+total linear momentum, the folded strip presses on itself and comes to rest held by its own contact, no state of
+these runs has surfaces that cross, and the wall obstacle is what its script writes."""
 from __future__ import annotations
 
 import importlib.util
@@ -103,6 +103,44 @@ def test_the_head_on_collision_keeps_the_total_linear_momentum():
         np.testing.assert_allclose(p(s), P0, rtol=0, atol=1e-6 * scale)
     # the balls met (nothing else can slow them): the left one gave a good part of its momentum to the right one
     assert p(states[-1], left)[0] < 0.8 * p(states[0], left)[0]
+
+
+def test_the_folded_strip_touches_itself_and_comes_to_rest_on_its_own_contact():
+    """scenes/strip_fold.json: the last slab reaches its end pose (160 degrees at 8 pi / 9 / 0.3 rad/s) at step 30,
+    2.2 mm above the pinned slab and tilted toward it, so from there on the free strip next to it must lie on the
+    pinned slab (the layers never cross, by ipctk's test in _run). The contact pairs join the two layers (points
+    at least 0.15 m apart along the strip at rest, not the rims where slabs meet); the self-contact forces are
+    internal: they sum to zero force and zero torque (Newton's third law) while pushing the layers apart (the
+    upper one up, the pinned one down, equally). By step 50 the strip is at rest, and on the free control
+    points the contact force balances the elastic and coupling forces of the bent strip."""
+    steps = 50
+    system, states = _run("strip_fold", steps)
+    term = system.terms.terms[0]
+    rest = term.surface.rest
+    reports = [term.report(s.q.reshape(-1)) for s in states]
+    assert reports[0]["contacts"] == 0
+    for r in reports[30:]:
+        assert r["self_contacts"] > 0 and r["contacts"] == r["self_contacts"]
+        assert 0.0 < r["min_distance_m"] < term.dhat
+    q = states[-1].q.reshape(-1)
+    V, col = term._collisions(q)
+    for c in range(len(col)):
+        ids = [int(i) for i in col[c].vertex_ids(term.mesh.edges, term.mesh.faces) if int(i) >= 0]
+        assert np.ptp(rest[ids, 0]) > 0.15
+    _, f = term.surface_forces(q)
+    total = np.linalg.norm(f, axis=1).sum()
+    assert total > 1.0  # newtons: the layers press on each other
+    np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-12 * total)
+    np.testing.assert_allclose(np.cross(V[: term.n_model], f).sum(axis=0), 0.0, atol=1e-12 * total * system.length)
+    upper = rest[:, 0] > 0.15  # the folded-over half
+    assert f[upper, 2].sum() > 0.4 * total and f[~upper, 2].sum() < -0.4 * total
+    # at rest: a kinetic energy a millionth of the elastic energy the fold stores, the free DOFs in equilibrium
+    assert system.kinetic_energy(states[-1].v.reshape(-1)) < 1e-6 * system.elastic.value(q)
+    fd = system.free_dofs
+    system.linearise(q, 1)
+    contact = system.terms.gradient(q)[fd]
+    elastic = (system.elastic.gradient(q) + system.coupling.gradient(q))[fd]
+    assert np.linalg.norm(contact + elastic) < 1e-3 * np.linalg.norm(contact)
 
 
 def test_the_wall_script_writes_the_committed_closed_outward_mesh():
