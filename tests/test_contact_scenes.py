@@ -29,10 +29,12 @@ def _one_thread():
         yield
 
 
-def _run(name: str, steps: int):
-    """The system of scenes/<name>.json and its states after 0, 1, ..., ``steps`` steps, each checked to be
-    admissible (no surface point on or behind a plane, no crossing surfaces by ipctk's own test)."""
+def _run(name: str, steps: int, **over):
+    """The system of scenes/<name>.json (top-level keys replaced by ``over``) and its states after 0, 1, ...,
+    ``steps`` steps, each checked to be admissible (no surface point on or behind a plane, no crossing surfaces
+    by ipctk's own test)."""
     scene = json.loads((SCENES / f"{name}.json").read_text())
+    scene.update(over)
     scene["output"] = []
     system, _ = build_system(scene, cache=False)
     term = system.terms.terms[0]
@@ -112,9 +114,12 @@ def test_the_folded_strip_touches_itself_and_comes_to_rest_on_its_own_contact():
     at least 0.15 m apart along the strip at rest, not the rims where slabs meet); the self-contact forces are
     internal: they sum to zero force and zero torque (Newton's third law) while pushing the layers apart (the
     upper one up, the pinned one down, equally). By step 50 the strip is at rest, and on the free control
-    points the contact force balances the elastic and coupling forces of the bent strip."""
+    points the contact force balances the elastic and coupling forces of the bent strip. With a coarse
+    quadrature (the scene's default one takes 0.6 s a step)."""
     steps = 50
-    system, states = _run("strip_fold", steps)
+    # a coarse quadrature (288 points instead of 12,288) for a test of seconds; the scene runs with the default
+    system, states = _run("strip_fold", steps, quadrature={"type": "raycast_aligned", "grid": [2, 2],
+                                                           "points_per_interval": 3, "cells_per_part": 1})
     term = system.terms.terms[0]
     rest = term.surface.rest
     reports = [term.report(s.q.reshape(-1)) for s in states]
