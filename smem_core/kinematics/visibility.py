@@ -23,12 +23,15 @@ now lie in the kernel of ``Pi``, where the error term holds them. The test is on
 sees: a direction with no position but a gradient at the points (a quadrature artefact) has no kinetic
 energy, and goes with its strain. A polynomial motion that no point sees either (a rule with two points along
 a beam misses ``(x - a)(x - b)``) cannot be removed without losing that polynomial, and stays (as before).
-Where no direction is blind (every study case and every scene of scenes/), the fit is returned as it is.
+Where no direction is blind (every study case and every scene of scenes/), the fit is returned as it is;
+a lower bound of the quotients on a subset of the points (:mod:`.visibility_bound`) proves that first, cheaply,
+and the full test below runs only where the bound does not clear the tolerance.
 The pipeline applies it to the shared fits (``kinematics.fit`` ``shared`` and ``shared_local``); the paper's
 per-part fits stay as published, its blended error term holding every surface motion by itself.
 
-Cost: dense, one SVD of each group's block of ``Pi`` and a Gram of ``Gamma`` (about 2 s at 1,368 control
-points and 23,708 quadrature points on one core).
+Cost of the full test: dense, one SVD of each group's block of ``Pi`` and a Gram of ``Gamma`` (about 2 s at
+1,368 control points and 23,708 quadrature points on one core); the bound takes a Gram of at most about
+16,000 points and the SVDs of ``Pi``'s small connected blocks.
 """
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..geometry import Samples
 from .fitting import _QUADRATIC, Fit
+from .visibility_bound import nothing_blind
 
 #: a direction of range(Pi) is blind when its volume-weighted squared positions at the quadrature points are
 #: below this fraction of its length-weighted squared own-polynomial values at the surface samples (a
@@ -115,7 +119,6 @@ def reduce_to_visible(fit: Fit, Gamma: sp.csr_matrix, volumes: np.ndarray, sampl
     """
     from .coupling import own_operator
 
-    H = _weighted_gram(sp.csr_matrix(Gamma), np.asarray(volumes, dtype=float))
     Own = sp.csr_matrix(own_operator(fit, samples))
     counts = [s.points.shape[0] for s in samples]
     sample_part = np.repeat(np.arange(len(counts)), counts)
@@ -123,12 +126,20 @@ def reduce_to_visible(fit: Fit, Gamma: sp.csr_matrix, volumes: np.ndarray, sampl
     B = sp.csr_matrix(Own.T @ sp.diags(a) @ Own)
     labels = part_groups(fit, weights)
     Pi = sp.csr_matrix(fit.Pi)
-    corrections = []
-    removed = []
+    groups = []
     for g in range(int(labels.max()) + 1 if labels.size else 0):
         parts = np.flatnonzero(labels == g)
-        rows = _group_rows(fit, parts)
-        cols = np.concatenate([np.arange(offsets[p], offsets[p + 1]) for p in parts])
+        groups.append((parts, _group_rows(fit, parts),
+                       np.concatenate([np.arange(offsets[p], offsets[p + 1]) for p in parts])))
+    Gamma = sp.csr_matrix(Gamma)
+    volumes = np.asarray(volumes, dtype=float)
+    if nothing_blind(Pi, Gamma, volumes, B, [(rows, cols) for _, rows, cols in groups], tolerance=tolerance,
+                     range_tolerance=RANGE_TOLERANCE, gram=_weighted_gram):
+        return fit, {"blind_directions": 0, "blind_polynomial_directions": 0, "groups": []}
+    H = _weighted_gram(Gamma, volumes)
+    corrections = []
+    removed = []
+    for parts, rows, cols in groups:
         Pg = Pi[rows][:, cols].toarray()
         if not Pg.size:
             continue
