@@ -70,10 +70,10 @@ class _Pattern:
         self.n_cols = fit.n_coefficients
         self.n_unique = ukey.size
 
-    def data(self, coef: np.ndarray, orig: np.ndarray) -> np.ndarray:
+    def data(self, coef: np.ndarray, orig: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(nnz,) values in this pattern from per-pair coefficient values (h, nm) and origin values (h,)
-        (summed over the parts that share an origin)."""
-        data = np.empty(self.indices.shape[0])
+        (summed over the parts that share an origin); written into ``out`` (nnz,) when given."""
+        data = np.empty(self.indices.shape[0]) if out is None else out
         data[self.coef_pos] = coef.reshape(-1)
         data[self.orig_pos] = np.bincount(self.inverse, weights=orig, minlength=self.n_unique)
         return data
@@ -82,13 +82,12 @@ class _Pattern:
         """(k, n_z) with this pattern (see :meth:`data`)."""
         return sp.csr_matrix((self.data(coef, orig), self.indices, self.indptr), shape=(self.k, self.n_cols))
 
-    def stacked(self, blocks: list[np.ndarray]) -> sp.csr_matrix:
-        """(len(blocks) k, n_z): the pattern repeated once per block of values (nnz,)."""
+    def stacked(self, data: np.ndarray, n: int) -> sp.csr_matrix:
+        """(n k, n_z): the pattern repeated n times, with the values data (n nnz,) of the blocks one after
+        the other (each as :meth:`data` writes it)."""
         nnz = self.indices.shape[0]
-        n = len(blocks)
         indptr = np.concatenate([self.indptr[:-1] + b * nnz for b in range(n)] + [[n * nnz]])
-        return sp.csr_matrix((np.concatenate(blocks), np.tile(self.indices, n), indptr),
-                             shape=(n * self.k, self.n_cols))
+        return sp.csr_matrix((data, np.tile(self.indices, n), indptr), shape=(n * self.k, self.n_cols))
 
 
 def operators(fit: Fit, weights: BlendingWeights, X: np.ndarray, *, gradient: bool = True,
@@ -112,13 +111,14 @@ def operators(fit: Fit, weights: BlendingWeights, X: np.ndarray, *, gradient: bo
             raise ValueError("weight_gradients=True needs weights computed with gradients")
         gw = weights.gradients
     inv_l = 1.0 / fit.lengths[pat.part]
-    blocks = []
+    nnz = pat.indices.shape[0]
+    data = np.empty(3 * nnz)  # the three blocks d/dX_d, written in place (no concatenation)
     for d in range(3):
         vals = (w * inv_l)[:, None] * monomial_derivative(xi, fit.order, d)
         if gw is not None:
             vals += M * gw[:, d][:, None]
-        blocks.append(pat.data(vals, gw[:, d] if gw is not None else np.zeros(w.shape[0])))
-    return Gam, pat.stacked(blocks)
+        pat.data(vals, gw[:, d] if gw is not None else np.zeros(w.shape[0]), out=data[d * nnz:(d + 1) * nnz])
+    return Gam, pat.stacked(data, 3)
 
 
 def gamma_matrix(fit: Fit, weights: BlendingWeights, X: np.ndarray) -> sp.csr_matrix:
