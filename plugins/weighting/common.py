@@ -205,10 +205,14 @@ class RaycastWeightField(WeightField):
 
     def pair_cutoffs(self, prox: Proximity) -> np.ndarray:
         """(h,) the cutoff of each pair's part [length]."""
-        a = np.full(len(prox), self.cutoff)
+        if not self.part_cutoffs:
+            return np.full(len(prox), self.cutoff)
+        parts = np.asarray(prox.part, dtype=np.int64)
+        size = max(self.rest.n_parts, int(parts.max(initial=-1)) + 1, max(self.part_cutoffs) + 1)
+        table = np.full(size, self.cutoff)  # (P,) the cutoff of each part
         for p, ap in self.part_cutoffs.items():
-            a[prox.part == p] = ap
-        return a
+            table[p] = ap
+        return table[parts]
 
     def pairs(self, points: np.ndarray, radius: float | None = None, *, gradients: bool = True) -> Proximity:
         """Proximity data of the points within ``radius`` (default: the largest part cutoff, with a
