@@ -56,6 +56,16 @@ def test_kernel_reproduces_the_numpy_iterations(name):
     np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("name", list(patches()))
+def test_kernel_evaluation_is_the_numpy_evaluation(name):
+    surf = patches()[name]
+    rng = np.random.default_rng(5)
+    x = seeds_with_edges(surf, 500, rng)
+    x[:4] = [[a, b] for a in surf.domain[0] for b in surf.domain[1]]  # the domain's corners (the last span)
+    got = newton_kernel.evaluate_kernel(surf._pw, surf.knots, surf.degrees, x)
+    np.testing.assert_array_equal(got, surf.evaluate(x[:, 0], x[:, 1]))  # the same sums in the same order
+
+
 def test_pole_points_go_on_in_numpy_and_agree():
     # points over the poles of a sphere piece, seeded on the pole: Newton cannot move them along the pole
     # edge (the escape of the numpy path); the kernel hands those back at the iteration they reached

@@ -10,7 +10,8 @@ leaves to numpy (a Newton direction without decrease: steepest descent; a pole: 
 there, and :func:`newton_closest_kernel` reports the iteration it reached, so the numpy path goes on
 from that same state.
 
-Kernels compile per pair of degrees ``(pu, pv)`` on first use, after
+:func:`evaluate_kernel` gives the points at the parameters found (the numpy path's ``evaluate``, bit for
+bit). Kernels compile per pair of degrees ``(pu, pv)`` on first use, after
 :func:`smem_core.runtime.ensure_taichi`.
 """
 
@@ -333,6 +334,31 @@ def _newton_kernel(pw: _F2, ku: _F1, kv: _F1, nu: i32, nv: i32, box: _F1, X: _F2
         x[i, 0] = x0
         x[i, 1] = x1
         status[i] = st
+
+
+@ti.kernel
+def _evaluate_kernel(pw: _F2, ku: _F1, kv: _F1, nu: i32, nv: i32, x: _F2, out: _F2, pu: ti.template(),
+                     pv: ti.template()):
+    for i in range(x.shape[0]):
+        S = _surface(pw, ku, kv, nu, nv, x[i, 0], x[i, 1], pu, pv, 0)
+        for c in ti.static(range(3)):
+            out[i, c] = S[0, c]
+
+
+def evaluate_kernel(pw: np.ndarray, knots: tuple, degrees: tuple, x: np.ndarray) -> np.ndarray:
+    """(k, 3) surface points at parameters x (k, 2), as ``NurbsSurface.evaluate`` computes them (the same
+    sums in the same order). pw (nu, nv, 4), knots (ku, kv), degrees (pu, pv) <= MAX_DEGREE as
+    :func:`newton_closest_kernel`."""
+    ensure_taichi()
+    pu, pv = (int(d) for d in degrees)
+    nu, nv = pw.shape[:2]
+    out = np.empty((x.shape[0], 3), dtype=np.float64)
+    if x.shape[0]:
+        _evaluate_kernel(np.ascontiguousarray(pw.reshape(-1, 4), dtype=np.float64),
+                         np.ascontiguousarray(knots[0], dtype=np.float64),
+                         np.ascontiguousarray(knots[1], dtype=np.float64), int(nu), int(nv),
+                         np.ascontiguousarray(x, dtype=np.float64), out, pu, pv)
+    return out
 
 
 def newton_closest_kernel(pw: np.ndarray, knots: tuple, degrees: tuple, box: np.ndarray, X: np.ndarray,

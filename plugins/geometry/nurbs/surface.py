@@ -20,7 +20,7 @@ from smem_core.errors import GeometryError
 from smem_core.geometry import Part, Samples, Tessellation
 
 from .basis import basis_derivatives, distinct_spans, find_spans
-from .newton_kernel import DONE, MAX_DEGREE, newton_closest_kernel
+from .newton_kernel import DONE, MAX_DEGREE, evaluate_kernel, newton_closest_kernel
 from .rules import rule_nodes
 
 #: |x_u x x_v| below this fraction of max(|x_u|, |x_v|)^2 counts as a degenerate point
@@ -428,6 +428,8 @@ class NurbsSurface(Part):
             if x.shape[0] != X.shape[0]:
                 raise ValueError(f"seeds must have shape ({X.shape[0]}, 2), got {np.shape(seeds)}")
         x = newton_closest(self, X, x)
+        if X.shape[0] >= KERNEL_MIN_POINTS and max(self.degrees) <= MAX_DEGREE:
+            return evaluate_kernel(self._pw, self.knots, self.degrees, x), x
         return self.evaluate(x[:, 0], x[:, 1]), x
 
 
