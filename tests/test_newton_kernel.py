@@ -66,19 +66,24 @@ def test_kernel_evaluation_is_the_numpy_evaluation(name):
     np.testing.assert_array_equal(got, surf.evaluate(x[:, 0], x[:, 1]))  # the same sums in the same order
 
 
-def test_pole_points_go_on_in_numpy_and_agree():
+def test_pole_points_escape_in_the_kernel_as_in_numpy(monkeypatch):
     # points over the poles of a sphere piece, seeded on the pole: Newton cannot move them along the pole
-    # edge (the escape of the numpy path); the kernel hands those back at the iteration they reached
+    # edge, and the numpy path escapes (surface._escape); the kernel runs the same escape itself
     piece = sphere(RADIUS, CENTER).parts[0].split(3, 4)[0]
     rng = np.random.default_rng(3)
     m = 200
     X = CENTER + RADIUS * np.column_stack([rng.uniform(-0.5, 0.5, (m, 2)), rng.uniform(1.2, 2.0, m)])
     x0 = np.column_stack([np.full(m, piece.domain[0][0]), rng.uniform(*piece.domain[1], m)])
+    escaped = []
+    escape = surface._escape
+    monkeypatch.setattr(surface, "_escape", lambda s, x, *a: escaped.append(len(x)) or escape(s, x, *a))
+    want = _newton_closest(piece, X, x0.copy())
+    assert sum(escaped) > m // 4  # the case is the escape's
     box = _ParamBox(piece)
     bounds = np.concatenate([box.lo, box.hi, box.periodic.astype(float)])
-    _, status = newton_kernel.newton_closest_kernel(piece._pw, piece.knots, piece.degrees, bounds, X, x0)
-    assert np.count_nonzero(status != newton_kernel.DONE) > m // 4
-    np.testing.assert_array_equal(newton_closest(piece, X, x0.copy()), _newton_closest(piece, X, x0.copy()))
+    got, status = newton_kernel.newton_closest_kernel(piece._pw, piece.knots, piece.degrees, bounds, X, x0)
+    assert np.all(status == newton_kernel.DONE)
+    np.testing.assert_array_equal(got, want)
 
 
 def test_kernel_closest_points_on_a_sphere_are_the_radial_projections():

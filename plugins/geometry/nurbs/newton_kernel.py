@@ -5,10 +5,10 @@ The kernel runs, for each query point, the iterations of
 arithmetic in the same order: the basis functions and their derivatives (P&T A2.1, A2.3), the
 homogeneous sums (v first, then u), the rational derivatives (A4.4), the safeguarded Newton step on
 ``|S(u, v) - X|^2`` with the active set on the domain bounds, the step limit, the Armijo backtracking
-along the projected path and the same stopping rules. A point whose iteration needs what the kernel
-leaves to numpy (a Newton direction without decrease: steepest descent; a pole: the escape) stops
-there, and :func:`newton_closest_kernel` reports the iteration it reached, so the numpy path goes on
-from that same state.
+along the projected path, the same stopping rules, and the escape from a pole held on a bound (the best of
+the escape's 68 candidates, one per pass). A point whose iteration needs what the kernel leaves to numpy
+(a Newton direction without decrease: steepest descent) stops there, and :func:`newton_closest_kernel`
+reports the iteration it reached, so the numpy path goes on from that same state.
 
 :func:`evaluate_kernel` gives the points at the parameters found (the numpy path's ``evaluate``, bit for
 bit). Kernels compile per pair of degrees ``(pu, pv)`` on first use, after
@@ -224,6 +224,30 @@ def _pdiff(a, b, width, periodic):
     return d
 
 
+#: the escape's candidates: 4 steps of the other parameter towards the centre, 17 of the degenerate one
+ESCAPE_CANDIDATES = 68
+
+
+@ti.func
+def _escape_candidate(e, deg, x0, x1, lo0, lo1, hi0, hi1):
+    """Candidate e (0 ... 67) of surface._escape at a pole of x = (x0, x1): the other parameter moved
+    1e-2, 1e-4, 1e-6, 1e-8 of the way to the domain centre (level e // 17), the degenerate one (axis deg)
+    at e % 17 sixteenths across the domain."""
+    level = e // 17
+    t = ti.select(level == 0, 1e-2, ti.select(level == 1, 1e-4, ti.select(level == 2, 1e-6, 1e-8)))
+    s = ti.cast(e % 17, f64) * 0.0625  # np.linspace(0, 1, 17), exact
+    c0 = (lo0 + hi0) / 2.0
+    c1 = (lo1 + hi1) / 2.0
+    q0, q1 = 0.0, 0.0
+    if deg == 0:
+        q0 = lo0 + (hi0 - lo0) * s
+        q1 = x1 + t * (c1 - x1)
+    else:
+        q0 = x0 + t * (c0 - x0)
+        q1 = lo1 + (hi1 - lo1) * s
+    return q0, q1
+
+
 @ti.kernel
 def _newton_kernel(pw: _F2, ku: _F1, kv: _F1, nu: i32, nv: i32, box: _F1, X: _F2, x: _F2, status: _I1,
                    max_iter: i32, pu: ti.template(), pv: ti.template()):
@@ -249,10 +273,34 @@ def _newton_kernel(pw: _F2, ku: _F1, kv: _F1, nu: i32, nv: i32, box: _F1, X: _F2
         trial = False
         f, noise, g0, g1, d0, d1, t, xmax = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0
         h = 0
+        # the escape from a pole (surface._escape): candidate e = 17 L + j of ESCAPE_CANDIDATES, one per pass
+        esc, deg = -1, 0
+        best_f, best0, best1, lvl_f, lvl0, lvl1 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         while it < max_iter:
             D = _surface(pw, ku, kv, nu, nv, q0, q1, pu, pv, 2)
             search = False  # whether a trial point q is next
-            if not trial:
+            if esc >= 0:
+                rc = _row(D, 0) - Xi
+                fc = _dot3(rc, rc)
+                if esc % 17 == 0 or fc < lvl_f:  # the first smallest of the level (argmin)
+                    lvl_f, lvl0, lvl1 = fc, q0, q1
+                if esc % 17 == 16 and lvl_f < best_f:
+                    best_f, best0, best1 = lvl_f, lvl0, lvl1
+                esc += 1
+                if esc == ESCAPE_CANDIDATES:
+                    if not best_f < f - noise:  # no candidate lowers f: the point stays where it is
+                        break
+                    moved = ti.max(ti.abs(_pdiff(best0, x0, w0, per0)) / w0,
+                                   ti.abs(_pdiff(best1, x1, w1, per1)) / w1)
+                    x0, x1 = best0, best1
+                    q0, q1 = x0, x1
+                    it += 1
+                    esc = -1
+                    if moved <= 1e-13:
+                        break
+                else:
+                    q0, q1 = _escape_candidate(esc, deg, x0, x1, lo0, lo1, hi0, hi1)
+            elif not trial:
                 S, Su, Sv = _row(D, 0), _row(D, 1), _row(D, 2)
                 Suu, Suv, Svv = _row(D, 3), _row(D, 4), _row(D, 5)
                 r = S - Xi
@@ -299,12 +347,17 @@ def _newton_kernel(pw: _F2, ku: _F1, kv: _F1, nu: i32, nv: i32, box: _F1, X: _F2
                     x0 = _project(x0 + d0, lo0, hi0, w0, per0)
                     x1 = _project(x1 + d1, lo1, hi1, w1, per1)
                     break
-                if pole or not ti.max(ti.abs(d0), ti.abs(d1)) > 0.0:  # the escape or steepest descent: numpy
+                if pole and degenerate:  # the escape, over the next ESCAPE_CANDIDATES passes
+                    esc, deg = 0, ti.select(nsu < nsv, 0, 1)
+                    best_f = f - noise
+                    q0, q1 = _escape_candidate(0, deg, x0, x1, lo0, lo1, hi0, hi1)
+                elif pole or not ti.max(ti.abs(d0), ti.abs(d1)) > 0.0:  # steepest descent: numpy
                     st = it
                     break
-                t, h = 1.0, 0
-                xmax = ti.max(ti.abs(x0), ti.abs(x1))
-                search = True
+                else:
+                    t, h = 1.0, 0
+                    xmax = ti.max(ti.abs(x0), ti.abs(x1))
+                    search = True
             else:  # Armijo test of the trial point along the projected path
                 e0 = _pdiff(q0, x0, w0, per0)
                 e1 = _pdiff(q1, x1, w1, per1)

@@ -523,7 +523,7 @@ def newton_closest(surf: NurbsSurface, X: np.ndarray, x: np.ndarray, max_iter: i
 
     Batches of at least :data:`KERNEL_MIN_POINTS` points on a surface of degrees up to
     :data:`~smem_plugins.geometry.nurbs.newton_kernel.MAX_DEGREE` run in the kernel; the points it
-    hands back (a Newton direction without decrease, a pole) go on in numpy from the iteration they
+    hands back (a Newton direction without decrease) go on in numpy from the iteration they
     reached. Returns (k, 2) parameters.
     """
     if X.shape[0] < KERNEL_MIN_POINTS or max(surf.degrees) > MAX_DEGREE:
