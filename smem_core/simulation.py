@@ -109,10 +109,12 @@ def _geometry_files(scene: Scene) -> list[str]:
 def source_digest() -> str:
     """SHA-256 of the Python sources of ``smem_core`` and the built-in plugins, so a cached preprocessing
     result is never served to other code (an edited checkout as well as another release)."""
-    import smem_plugins
+    import importlib.util
 
+    # the plugins' folder from the import system, without importing them: the core imports no plugin module
+    plugins = Path(next(iter(importlib.util.find_spec("smem_plugins").submodule_search_locations))).resolve()
     h = hashlib.sha256()
-    for pkg in (Path(__file__).resolve().parent, Path(smem_plugins.__file__).resolve().parent):
+    for pkg in (Path(__file__).resolve().parent, plugins):
         for f in sorted(pkg.rglob("*.py")):
             h.update(f.relative_to(pkg).as_posix().encode())
             h.update(f.read_bytes())

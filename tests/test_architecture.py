@@ -42,15 +42,10 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 PLUGIN_CEILING = "stages"
 
 #: (importer, imported): core or API modules that import a plugin module today, and why
-KNOWN_PLUGIN_IMPORTS: dict[tuple[str, str], str] = {
-    ("smem_core.simulation", "smem_plugins"):
-        "source_digest hashes the built-in plugins' sources into the preprocessing cache key",
-}
+KNOWN_PLUGIN_IMPORTS: dict[tuple[str, str], str] = {}
 
 #: (importer, imported): imports from a lower layer into a higher one today, and why
 KNOWN_UPWARD_IMPORTS: dict[tuple[str, str], str] = {
-    ("smem_core.dynamics.system", "smem_core.stages.loads"):
-        "LoadContext, the argument of Load.force, is defined beside the Load interface instead of in dynamics",
     ("smem_core.preflight", "smem_core.scene"):
         "only under TYPE_CHECKING: the estimates are annotated with the Scene they read",
     ("smem_core.stages.writer", "smem_core.scene"):

@@ -31,10 +31,10 @@ import scipy.sparse as sp
 
 from ..errors import SmemError
 from ..linalg import DENSE_LIMIT
-from ..stages.loads import LoadContext
 from ..timing import stage
 from .assembly import weighted_gram
 from .discretisation import Discretisation
+from .load_context import LoadContext
 from .energies import ElasticTerm, QuadraticTerm, kron3
 from .materials import assign_materials, point_densities
 from .terms import TermContext, TermSum

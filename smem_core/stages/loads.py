@@ -8,25 +8,12 @@ a quasi-static solve scales them by its load factor.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
 import numpy as np
 
+from ..dynamics.load_context import LoadContext
 from .base import Stage
 
-if TYPE_CHECKING:
-    from ..dynamics.discretisation import Discretisation
-
-
-@dataclass(frozen=True)
-class LoadContext:
-    """What a load may use: the discretisation in metres, the model-unit one (for selections
-    given in model units) and the mass density of every quadrature point [kg/m^3]."""
-
-    disc: "Discretisation"
-    disc_model: "Discretisation"
-    densities: np.ndarray
+__all__ = ["Load", "LoadContext"]
 
 
 class Load(Stage):
