@@ -323,8 +323,13 @@ def plot(path: Path, rows: list[dict], spec: dict) -> bool:
         for ax in axes[0][1:]:
             ax.set_ylabel("")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    from ..output import atomic_write
+
+    # like the results files: an interrupted run leaves the previous plot or the new one, never half of one
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format=Path(path).suffix.lstrip(".") or "png"), sync=False)
+    finally:
+        plt.close(fig)
     return True
 
 
