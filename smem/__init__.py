@@ -23,16 +23,17 @@ def load_model(path: str | Path) -> Model:
     """The parts of a model file, read by the registered reader of its suffix (built in: .igs/.iges, .3dm,
     smem .json, .obj/.stl/.ply/.vtu; a plugin's reader works the same); ``Model.length_unit`` is the unit
     the file declares (None where it declares none)."""
-    from smem_core.errors import GeometryError
     from smem_core.plugin_host import get_registry
 
-    p = Path(path)
-    reg = get_registry()
-    cls = reg.model_reader(p.suffix)
-    if cls is None:
-        raise GeometryError(f"unknown model file type {p.suffix.lower() or '(no suffix)'!r}; supported: "
-                            f"{', '.join(reg.read_suffixes())}", source=str(p))
-    return cls.read_file(p)
+    return get_registry().read_model(path)
+
+
+def write_model(model: Model, path: str | Path) -> None:
+    """Write ``model`` with the registered writer of the suffix of ``path`` (built in: .3dm, smem .json,
+    .igs/.iges; a plugin's writer works the same), in scene coordinates."""
+    from smem_core.plugin_host import get_registry
+
+    get_registry().write_model(model, path)
 
 
 def build(scene):
@@ -82,6 +83,6 @@ def registry():
 
 
 __all__ = [
-    "__version__", "load_scene", "load_model", "build", "registry", "run", "simulate", "system", "Scene", "Model",
+    "__version__", "load_scene", "load_model", "write_model", "build", "registry", "run", "simulate", "system", "Scene", "Model",
     "SmemError", "SceneError", "GeometryError", "PluginError", "NotAvailableError",
 ]

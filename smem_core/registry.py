@@ -97,6 +97,35 @@ class Registry:
         s = suffix.lower()
         return next((c for c in self.model_formats() if s in c.write_suffixes), None)
 
+    def read_model(self, path):
+        """The :class:`~smem_core.geometry.Model` of the file ``path``, read by the registered reader of its
+        suffix (any case), as the file has it; a GeometryError naming the file and the suffixes that can be
+        read where none reads it."""
+        from pathlib import Path
+
+        from .errors import GeometryError
+
+        p = Path(path)
+        cls = self.model_reader(p.suffix)
+        if cls is None:
+            raise GeometryError(f"unknown model file type {p.suffix.lower() or '(no suffix)'!r}; supported: "
+                                f"{', '.join(self.read_suffixes())}", source=str(p))
+        return cls.read_file(p)
+
+    def write_model(self, model, path) -> None:
+        """Write ``model`` with the registered writer of the suffix of ``path`` (.3dm, .json, .igs/.iges, ...),
+        in scene coordinates (a geometry stage's model about its local origin gets the origin added back)."""
+        from pathlib import Path
+
+        from .errors import GeometryError
+
+        p = Path(path)
+        cls = self.model_writer(p.suffix)
+        if cls is None:
+            raise GeometryError(f"cannot write model file type {p.suffix.lower() or '(no suffix)'!r}; supported: "
+                                f"{', '.join(self.write_suffixes())}", source=str(p))
+        cls.write_file(model.in_scene_coordinates(), p)
+
     def read_suffixes(self) -> list[str]:
         """Every model file suffix some registered reader reads, in registration order of the types."""
         return [s for c in self.model_formats() for s in c.suffixes]

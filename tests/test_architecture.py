@@ -50,8 +50,6 @@ KNOWN_UPWARD_IMPORTS: dict[tuple[str, str], str] = {
         "only under TYPE_CHECKING: the estimates are annotated with the Scene they read",
     ("smem_core.stages.writer", "smem_core.scene"):
         "only under TYPE_CHECKING: Writer.open is annotated with the Scene it receives",
-    ("smem_plugins.geometry.model_io", "smem_core.plugin_host"):
-        "read_model / write_model look the reader and writer of a suffix up in the registry",
 }
 
 

@@ -103,7 +103,7 @@ def test_every_scene_validates(scene, capsys):
 
 def test_info_prints_the_chosen_cutoff_the_widened_parts_and_the_quadrature_axis(tmp_path, capsys):
     # the box whose face x = 1 has a thin strip out of the model-wide cutoff's reach (tests/test_weights.py)
-    from smem_plugins.geometry.model_io import write_model
+    from smem import write_model
     from test_weights import STRIP_QUAD, _box_with_a_strip
 
     write_model(_box_with_a_strip(), tmp_path / "strip.json")

@@ -13,7 +13,7 @@ from smem_core.errors import SmemError
 from smem_core.stages.integrator import StepError
 from smem_core.simulation import build_system, simulate
 from smem_core.testing import make_stage
-from smem_plugins.geometry.model_io import write_model
+from smem import write_model
 from small_scenes import two_boxes
 
 G = 9.8

@@ -9,7 +9,8 @@ from smem_core.geometry import Model
 from smem_core.stages import ModelFileSource
 from smem_plugins.geometry import file_sources
 from smem_plugins.geometry.mesh import TriangleMeshPart
-from smem_plugins.geometry.model_io import atomic_write, check_model, read_model, write_model
+from smem import load_model as read_model, write_model
+from smem_plugins.geometry.model_io import atomic_write, check_model
 from smem_plugins.geometry.nurbs.surface import NurbsSurface
 
 FILE_SOURCES = file_sources()

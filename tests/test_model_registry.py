@@ -15,7 +15,7 @@ from smem_core.params import Param
 from smem_core.plugin_host import PluginHost
 from smem_core.scene import load_scene
 from smem_core.stages import ModelFileSource
-from smem_plugins.geometry.model_io import read_model, write_model
+from smem import load_model as read_model, write_model
 from smem_plugins.geometry.nurbs.surface import NurbsSurface
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -26,7 +26,7 @@ from smem_core.kinematics.visibility import polynomial_coefficients
 from smem_core.scene import load_scene
 from smem_core.simulation import build_system
 from smem_plugins.geometry import generators
-from smem_plugins.geometry.model_io import write_model
+from smem import write_model
 from small_scenes import model_file_scene, two_boxes, upper_box
 
 G = 9.8

@@ -32,7 +32,7 @@ from smem_core.stages.geometry import local_origin, to_local
 from smem_core.stages.integrator import State
 from smem_core.testing import make_stage
 from smem_plugins.geometry import generators
-from smem_plugins.geometry.model_io import read_model, write_model
+from smem import load_model as read_model, write_model
 
 FAR = 1000.0  # m, 5,000 box lengths
 VERY_FAR = 1e6  # m, 1,000 km

@@ -16,7 +16,7 @@ from smem_core.errors import GeometryError
 from smem_core.geometry import Model
 from smem_plugins.geometry import step
 from smem_plugins.geometry.generators import flat_patch
-from smem_plugins.geometry.model_io import read_model, write_model
+from smem import load_model as read_model, write_model
 from smem_plugins.geometry.nurbs.trimmed import TrimmedNurbsSurface
 from smem_plugins.quadrature.raycast_aligned import AlignedRaycastQuadrature
 

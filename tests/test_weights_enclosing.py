@@ -16,7 +16,7 @@ from smem_core.geometry import Model
 from smem_core.scene import load_scene
 from smem_core.simulation import build_system
 from smem_plugins.geometry import generators
-from smem_plugins.geometry.model_io import write_model
+from smem import write_model
 from small_scenes import lower_box, model_file_scene, two_boxes
 from smem_plugins.weighting.common import enclosed_by, solid_labels
 

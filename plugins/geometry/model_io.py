@@ -1,10 +1,11 @@
-"""Reading and writing model files by suffix, and the helpers every file format shares.
+"""The helpers every model file format shares.
 
-``read_model(path)`` and ``write_model(model, path)`` ask the registry for the
-model file source (``ModelFileSource``) whose ``suffixes`` / ``write_suffixes``
-hold the file's suffix, so a plugin's format works like a built-in one. The
-format modules (iges, rhino, smem_json, mesh) import the helpers here; this
-module imports none of them. Every reader ends with :func:`check_model`.
+Reading and writing by suffix is the registry's (``Registry.read_model`` /
+``write_model``; ``smem.load_model`` / ``smem.write_model``), which asks for the
+model file source whose ``suffixes`` / ``write_suffixes`` hold the file's suffix,
+so a plugin's format works like a built-in one. The format modules (iges, rhino,
+smem_json, mesh) import the helpers here; this module imports none of them.
+Every reader ends with :func:`check_model`.
 Errors are :class:`~smem_core.errors.GeometryError` naming the file and the part.
 """
 from __future__ import annotations
@@ -157,44 +158,3 @@ def check_model(model: Model, source: str | None = None) -> Model:
     return model
 
 
-# --------------------------------------------------------------------------- dispatch
-
-
-def _registry(registry):
-    if registry is not None:
-        return registry
-    from smem_core.plugin_host import get_registry
-
-    return get_registry()
-
-
-def read_model(path: str | os.PathLike, registry=None) -> Model:
-    """Read a model file with the registered reader of its suffix (any case), as the file has it.
-
-    registry: where to look the reader up (default: the process-wide one, every loaded plugin).
-    """
-    p = Path(path)
-    reg = _registry(registry)
-    s = p.suffix.lower()
-    cls = reg.model_reader(s)
-    if cls is None:
-        raise GeometryError(
-            f"unknown model file type {s or '(no suffix)'!r}; supported: {', '.join(reg.read_suffixes())}",
-            source=str(p),
-        )
-    return cls.read_file(p)
-
-
-def write_model(model: Model, path: str | os.PathLike, registry=None) -> None:
-    """Write a model with the registered writer of the suffix of ``path`` (.3dm, .json, .igs/.iges, ...), in
-    scene coordinates (a geometry stage's model about its local origin gets the origin added back)."""
-    p = Path(path)
-    reg = _registry(registry)
-    s = p.suffix.lower()
-    cls = reg.model_writer(s)
-    if cls is None:
-        raise GeometryError(
-            f"cannot write model file type {s or '(no suffix)'!r}; supported: {', '.join(reg.write_suffixes())}",
-            source=str(p),
-        )
-    cls.write_file(model.in_scene_coordinates(), p)
