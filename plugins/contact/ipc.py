@@ -270,6 +270,22 @@ class IpcContact(Term):
             return "has a surface that passes through itself or an obstacle (or parts that overlap)" + hint
         return None
 
+    def contact_audit(self, q) -> dict:
+        """Every surface point strictly in front of every plane, and IPC Toolkit's own intersection test
+        (``ipctk.has_intersections``: edges through triangles) on the whole collision mesh, model and obstacles,
+        under the mesh's pair filter (the rims excluded at rest; without ``self_contact`` the model's own pairs
+        too); with the smallest gap. :meth:`invalid` skips the mesh test of a model without self-contact or
+        obstacles, this never does."""
+        V = self.surface.vertices(q)
+        crossing = []
+        for i, (p, n) in enumerate(self.planes):
+            behind = int(np.sum((V - p) @ n <= 0))
+            if behind:
+                crossing.append(f"{behind} surface points on or behind planes[{i}]")
+        if _ipctk().has_intersections(self.mesh, np.asfortranarray(self._vertices(q))):
+            crossing.append("edges of the collision mesh pass through its triangles (ipctk.has_intersections)")
+        return {"crossing": "; ".join(crossing) or None, "min_distance_m": self.min_distance(q)}
+
     def min_distance(self, q) -> float:
         """The smallest distance [m] of any pair closer than dhat (inf when there is none)."""
         V, col = self._collisions(q)

@@ -59,6 +59,9 @@ Each run stops at the first bad step and is classified as one of
 - ``newton_failure``: Newton did not converge or its line search found no decrease;
 - ``inverted``: ``det F <= 0`` at a quadrature point (measured after every step, also for
   materials that are defined under inversion), or a material evaluated outside its domain;
+- ``intersecting``: a contact term's surfaces cross after a step: a surface point on or behind a plane,
+  or the contact library's own intersection test on the collision mesh fails (``Term.contact_audit``,
+  e.g. ``ipctk.has_intersections`` for ``ipc``), or a gap is not positive;
 - ``solver_error``: a linear solve failed (a singular or indefinite matrix);
 - ``timeout``: the run's wall time exceeded ``timeout_s`` (checked between steps; a step that
   does not return is killed after ``hard_timeout_s`` when the runs are in worker processes);
@@ -84,7 +87,9 @@ the stored energy (kinetic + elastic + coupling) exceeds ``bound_factor * S``. A
 run is checked with the second rule only. The largest ratios reached are kept for every
 run (``max_excess_ratio``, ``max_stored_ratio``), with the smallest ``det F``, the largest
 displacement over the model length and, for a free body without loads, the largest
-relative change of its angular momentum (``max_momentum_drift``).
+relative change of its angular momentum (``max_momentum_drift``), and, with contact terms, the smallest
+gap of any step (``min_contact_distance_m``; inf when nothing came within the barrier's reach) and the
+number of states audited (``contact_audits``).
 """
 from __future__ import annotations
 
@@ -104,11 +109,11 @@ from typing import Any, Callable
 from . import sweep
 from .sweep import SweepError, format_value, path_name, point_text
 
-CLASSES = ("stable", "nan", "energy_blowup", "newton_failure", "inverted", "solver_error", "timeout",
-           "setup_error", "exception")
+CLASSES = ("stable", "nan", "energy_blowup", "newton_failure", "inverted", "intersecting", "solver_error",
+           "timeout", "setup_error", "exception")
 #: one-letter codes of the outcome tables
 CODES = {"stable": ".", "nan": "N", "energy_blowup": "B", "newton_failure": "F", "inverted": "I",
-         "solver_error": "S", "timeout": "T", "setup_error": "E", "exception": "X"}
+         "intersecting": "C", "solver_error": "S", "timeout": "T", "setup_error": "E", "exception": "X"}
 
 DEFAULT_LIMITS = {"max_steps": 60, "min_steps": 10, "duration": 0.5, "timeout_s": 20.0, "hard_timeout_s": 60.0,
                   "bound_factor": 10.0, "growth_factor": 0.25, "growth_factor_forced": 2.0}
@@ -293,6 +298,10 @@ class Monitor:
         self.free_body = system.fixed.size == 0 and not np.any(f)
         self.L0 = self._angular_momentum(q, v) if self.free_body else None
         self.max_momentum_drift = 0.0 if self.free_body else None
+        # contact terms audit every state after a step (Term.contact_audit)
+        self.contact_terms = [t for t in getattr(system.terms, "terms", ()) if t.contact_audit(q) is not None]
+        self.min_contact_distance = float("inf") if self.contact_terms else None
+        self.contact_audits = 0
 
     def _angular_momentum(self, q, v):
         """``sum_k rho_k v_k x_k x xdot_k`` over the quadrature points [kg m^2/s]."""
@@ -311,6 +320,19 @@ class Monitor:
         dv = self.np.zeros(self.system.n_dofs)
         dv[:] = (v - v_prev) / h
         return self.system.mass_apply(dv)[self.cd] + g
+
+    def audit_contacts(self, q) -> str | None:
+        """None when every contact term's audit of q finds the surfaces apart, else what crosses where."""
+        for i, term in enumerate(self.contact_terms):
+            audit = term.contact_audit(q)
+            self.contact_audits += 1
+            d = float(audit["min_distance_m"])
+            self.min_contact_distance = min(self.min_contact_distance, d)
+            if audit["crossing"] is not None:
+                return f'term {i} ("{term.type}"): {audit["crossing"]}'
+            if not d > 0.0:
+                return f'term {i} ("{term.type}"): a gap of {d:.3g} m (surfaces touch)'
+        return None
 
     def scale(self) -> float:
         return abs(self.e0) + self.e_load + self.work_abs + self.floor
@@ -335,6 +357,9 @@ class Monitor:
             n = int(np.count_nonzero(det <= 0.0))
             return "inverted", (f"det F <= 0 at {n} of {det.size} quadrature points (smallest {dmin:.3g}; "
                                 f"first points {np.flatnonzero(det <= 0.0)[:5].tolist()})")
+        crossing = self.audit_contacts(q)
+        if crossing is not None:
+            return "intersecting", crossing
         lam = float(new.t) if self.static else 1.0
         e = self.system.energies(q, v, lam)
         if not all(np.isfinite(x) for x in e.values()):
@@ -536,6 +561,8 @@ def _finish(row, cls, step, t, message, t_start, monitor=None, integrator=None, 
                    energy_scale=monitor.scale(), max_excess_ratio=monitor.max_excess_ratio,
                    max_stored_ratio=monitor.max_stored_ratio, min_det_F=monitor.min_det,
                    max_displacement_rel=monitor.max_displacement, max_momentum_drift=monitor.max_momentum_drift)
+        if monitor.contact_terms:
+            row.update(min_contact_distance_m=monitor.min_contact_distance, contact_audits=monitor.contact_audits)
     if integrator is not None and system is not None:
         try:
             info = integrator.info(system)
@@ -794,7 +821,8 @@ def _finite(v):
 CSV_COLUMNS = ("id", "group", "base", "label", "integrator", "material", "order", "youngs_modulus", "poisson_ratio",
                "dt", "steps_planned", "steps_done", "classification", "first_bad_step", "t_bad", "message", "wall_s",
                "step_s_median", "dofs", "free_dofs", "quadrature_points", "min_det_F", "max_excess_ratio",
-               "max_stored_ratio", "max_displacement_rel", "max_momentum_drift", "energy_initial", "energy_final", "work", "energy_scale")
+               "max_stored_ratio", "max_displacement_rel", "max_momentum_drift", "min_contact_distance_m", "contact_audits",
+               "energy_initial", "energy_final", "work", "energy_scale")
 
 
 def write_results(result: dict, out) -> Path:
@@ -931,7 +959,7 @@ def _group_tables(g: dict, rows: list[dict]) -> list[str]:
             out.append("| " + (", ".join(path_name(p) for p in rws) or "run") + " | " + " | ".join(head) + " |")
             out.append("|---|" + "---|" * len(ckeys))
             for rk in rkeys:
-                name = ", ".join(_value(json.loads(x)) for x in rk) or "-"
+                name = ", ".join("-" if json.loads(x) is None else _value(json.loads(x)) for x in rk) or "-"
                 cells = []
                 for ck in ckeys:
                     r = grid.get((rk, ck))

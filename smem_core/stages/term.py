@@ -81,6 +81,12 @@ class Term(Stage):
         """None where q is valid, else what is wrong there (for the message of a step that fails)."""
         return None if self.valid(q) else "is outside its domain (its energy is not finite there)"
 
+    def contact_audit(self, q: np.ndarray) -> dict | None:
+        """For a contact term, a check of q that does not rely on the term's own bookkeeping (for stress tests):
+        ``{"crossing": what passes through what (str), or None, "min_distance_m": the smallest gap [m] of any
+        pair closer than the barrier's reach (inf when none)}``; None for a term that is not a contact."""
+        return None
+
     def max_step(self, q: np.ndarray, dq: np.ndarray) -> float:
         """The largest alpha in (0, 1] such that every point of ``q + s dq``, s in [0, alpha], is valid."""
         return 1.0
