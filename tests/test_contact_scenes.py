@@ -1,7 +1,8 @@
 """The contact scenes of scenes/ behave as mechanics says: the block on a 30-degree slope sticks at mu = 0.6
 (tan 30 deg = 0.577 < 0.6) and slides at Coulomb's acceleration at mu = 0.3, the head-on collision keeps the
-total linear momentum, the folded strip presses on itself and comes to rest held by its own contact, no state of
-these runs has surfaces that cross, and the wall obstacle is what its script writes."""
+total linear momentum, the folded strip presses on itself and comes to rest held by its own contact, the dropped
+ball comes to rest with an energy that never rises (backward Euler's discrete balance), no state of these runs
+has surfaces that cross, and the wall obstacle is what its script writes."""
 from __future__ import annotations
 
 import importlib.util
@@ -29,10 +30,10 @@ def _one_thread():
         yield
 
 
-def _run(name: str, steps: int, **over):
+def _run(name: str, steps: int, each=None, **over):
     """The system of scenes/<name>.json (top-level keys replaced by ``over``) and its states after 0, 1, ...,
     ``steps`` steps, each checked to be admissible (no surface point on or behind a plane, no crossing surfaces
-    by ipctk's own test)."""
+    by ipctk's own test); ``each(system, integrator, state)`` is called after every step."""
     scene = json.loads((SCENES / f"{name}.json").read_text())
     scene.update(over)
     scene["output"] = []
@@ -48,6 +49,8 @@ def _run(name: str, steps: int, **over):
         assert not ipctk.has_intersections(term.mesh, np.asfortranarray(term._vertices(q)))
         d = term.min_distance(q)
         assert d > 0.0
+        if each is not None:
+            each(system, integ, states[-1])
     return system, states
 
 
@@ -236,3 +239,68 @@ def test_the_creature_lands_on_its_feet_and_its_legs_splay():
         contacts = max(contacts, term.report(q)["contacts"])
     assert contacts >= 6
     assert _feet_radius(system, state.q) > r0 + 0.01
+
+
+def test_the_dropped_ball_comes_to_rest_and_its_energy_never_rises():
+    """scenes/ball_drop.json (135 DOFs, friction 0.3) on a coarse quadrature (6 x 6 rays, 2 points an interval),
+    at dt = 20 ms for 3 s. Its energy E = kinetic + elastic + coupling + gravity's potential + the barrier's,
+    kappa times IPC Toolkit's barrier potential evaluated here (the term's value also holds the lagged friction's
+    incremental potential, which is no energy).
+
+    Backward Euler's discrete balance, with g the residual Newton leaves (the incremental potential's gradient):
+    E_n+1 - E_n = -|v_n+1 - v_n|_M^2 / 2 - (friction's work, >= 0) + [V(x_n+1) - V(x_n) - grad V(x_n+1) . dx]
+    + g . dx. Gravity is linear and the plane barrier convex in q (convex in a distance affine in q), so the
+    bracket is at most the neo-Hookean energy's non-convexity, and the only other rise is g . dx <= |g| |dx|:
+    no step may raise E by more than |g| |dx| (Newton's tolerance, 1e-8 of the step's first residual) plus
+    the rounding of the sum, 1e-12 of its parts (the line search's own tolerance), nor E rise above E_0 by more
+    than the sum of those. Before the first contact it falls freely: E_n = -n m g^2 h^2 / 2 exactly (backward
+    Euler's dissipation of a uniform fall), m = rho 4/3 pi r^3. At rest: the kinetic energy over the last
+    0.5 s below 1e-6 of the energy released, m g 0.15 m, and the contact force the weight to 0.1 %.
+    (At the scene's own dt = 10 ms the ball first balances on the pole of its tessellation, a vertex and an
+    unstable rest, rolls off it between 0.6 and 1 s and still rocks on its facets at 2 s, 1e-3 J: backward
+    Euler damps that rocking more slowly at the smaller step.)"""
+    h, steps = 0.02, 150
+    log = []  # per step: Newton's last residual [N] and the barrier stiffness the step used
+
+    def each(system, integ, state):
+        log.append((integ.info(system)["last_residuals"][-1], system.terms.terms[0].kappa))
+
+    scene = json.loads((SCENES / "ball_drop.json").read_text())
+    m = scene["materials"][0]["density"] * 4.0 / 3.0 * np.pi * scene["geometry"]["radius"] ** 3
+    system, states = _run("ball_drop", steps, each=each, integrator={"type": "newton_euler", "dt": h},
+                          quadrature={"type": "raycast", "grid": [6, 6], "points_per_interval": 2})
+    term = system.terms.terms[0]
+    assert len({k for _, k in log}) == 1  # IPC's doubling of kappa never triggered: one barrier throughout
+    kappa = log[0][1]
+    barrier = ipctk.BarrierPotential(term.dhat, kappa)
+
+    def energy(s):
+        q, v = s.q.reshape(-1), s.v.reshape(-1)
+        e = system.energies(q, v)
+        V = np.asfortranarray(term._vertices(q))
+        cand = ipctk.Candidates()
+        cand.build(term.mesh, V, term.dhat)
+        col = ipctk.NormalCollisions()
+        col.use_area_weighting = True
+        col.build(cand, term.mesh, V, term.dhat)
+        parts = [e["kinetic"], e["elastic"], e["coupling"], e["external"],
+                 float(barrier(col, term.mesh, V)) if len(col) else 0.0]
+        return sum(parts), 1e-12 * sum(abs(p) for p in parts), e["kinetic"], len(col)
+
+    E = [energy(s) for s in states]
+    fd = system.free_dofs
+    allowed = 0.0
+    free_fall = True
+    for n in range(steps):
+        dx = (states[n + 1].q - states[n].q).reshape(-1)[fd]
+        bound = np.linalg.norm(dx) * log[n][0] + E[n][1] + E[n + 1][1]
+        assert E[n + 1][0] - E[n][0] <= bound, f"step {n + 1}"
+        allowed += bound
+        assert E[n + 1][0] <= E[0][0] + allowed, f"step {n + 1}"
+        free_fall = free_fall and E[n + 1][3] == 0
+        if free_fall:
+            assert E[n + 1][0] == pytest.approx(-(n + 1) * 0.5 * m * G * G * h * h, rel=1e-6)
+    assert not free_fall  # it landed
+    released = m * G * 0.15
+    assert max(k for _, _, k, _ in E[-int(0.5 / h):]) < 1e-6 * released
+    assert term.report(states[-1].q.reshape(-1))["normal_force_N"] == pytest.approx(m * G, rel=1e-3)
