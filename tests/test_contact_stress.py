@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from smem_core.bench import stress
-from smem_core.bench.stress import Monitor, apply_point, load_stress_suite, configurations, run_one
+from smem_core.bench.stress import Monitor, apply_point, configurations, load_stress_suite, run_one
 from smem_core.linalg import blas_threads
 from smem_core.simulation import build_system
 from smem_core.stages.integrator import State
