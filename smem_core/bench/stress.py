@@ -821,8 +821,8 @@ def _finite(v):
 CSV_COLUMNS = ("id", "group", "base", "label", "integrator", "material", "order", "youngs_modulus", "poisson_ratio",
                "dt", "steps_planned", "steps_done", "classification", "first_bad_step", "t_bad", "message", "wall_s",
                "step_s_median", "dofs", "free_dofs", "quadrature_points", "min_det_F", "max_excess_ratio",
-               "max_stored_ratio", "max_displacement_rel", "max_momentum_drift", "min_contact_distance_m", "contact_audits",
-               "energy_initial", "energy_final", "work", "energy_scale")
+               "max_stored_ratio", "max_displacement_rel", "max_momentum_drift", "min_contact_distance_m",
+               "contact_audits", "energy_initial", "energy_final", "work", "energy_scale")
 
 
 def write_results(result: dict, out) -> Path:
