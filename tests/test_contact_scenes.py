@@ -62,16 +62,18 @@ def _centre(system, q) -> np.ndarray:
 
 def test_the_block_on_the_slope_sticks_at_mu_0_6():
     """mu = 0.6 > tan 30 deg: the block stays. IPC's smoothed static friction gives mu N only at the sliding
-    speed friction_velocity (eps_v) and less below it, so the block may creep, but slower than eps_v: its
-    centre moves less than eps_v t along the slope, t from 0.2 s (before that the block slips 2.3 mm while the
-    lagged normal force, from the starting gap of 0.3 dhat, is still below the weight: measured)."""
-    steps = 30
+    speed friction_velocity (eps_v) and less below it, so the block creeps, at about 0.78 eps_v (measured by
+    benchmarks/bench_stiction.py over 10 s). The target: a drift below 1e-4 of its length (0.1 m) in 10 s, a
+    mean speed of 1e-6 m/s; here over 0.5 ... 1.0 s, once it has landed (it slips 2.3 mm in the first 0.2 s
+    while the lagged normal force builds up, then rebounds by less than a micrometre), the drift must stay below
+    that speed times 0.5 s (measured: 3.2e-7 m against 5e-7 m)."""
+    steps = 100
     system, states = _run("slope_stick", steps)
     term = system.terms.terms[0]
-    x0 = _centre(system, states[20].q)
-    t = states[-1].t - states[20].t
+    x0 = _centre(system, states[50].q)
+    t = states[-1].t - states[50].t
     along = (_centre(system, states[-1].q) - x0) @ DOWNHILL
-    assert abs(along) < term.eps_v * t
+    assert abs(along) < 1e-4 * 0.1 / 10.0 * t
     assert term.report(states[-1].q.reshape(-1))["contacts"] > 0
 
 
