@@ -1,8 +1,9 @@
 """What contact costs per step: the public path (`smem run`) on the contact scenes, each against the same scene
 without its contact term (free fall: the baseline, measured in the same run), as ratios.
 
-Scenes: scenes/torus_drop.json (IPC against the floor), scenes/two_bodies.json (IPC between two bodies) and the
-torus drop with penalty_planes and the linearly implicit Euler. Per run: the median step, Newton iterations,
+Scenes: scenes/torus_drop.json (IPC against the floor), scenes/two_bodies.json (IPC between two bodies), the
+torus drop with penalty_planes and the linearly implicit Euler, and scenes/creature_drop.json (1,638 DOFs, in the
+1,000-4,000 DOF range of the contact issue's speed target: a contact step within 3x the contact-free one). Per run: the median step, Newton iterations,
 the contact pairs and the closest distance of the last frame, and the ratio to the run without contact.
 
 Writes benchmarks/results/contact.json.
@@ -28,11 +29,13 @@ def variants(steps: int) -> dict[str, tuple[dict, dict]]:
     """name -> (scene with contact, the same scene without its terms)."""
     drop = json.loads((ROOT / "scenes" / "torus_drop.json").read_text())
     two = json.loads((ROOT / "scenes" / "two_bodies.json").read_text())
+    creature = json.loads((ROOT / "scenes" / "creature_drop.json").read_text())
     penalty = copy.deepcopy(drop)
     penalty["terms"] = [{"type": "penalty_planes", "planes": drop["terms"][0]["planes"]}]
     penalty["integrator"] = {"type": "linearly_implicit_euler", "dt": 0.005}
     out = {}
-    for name, scene in (("torus_drop ipc", drop), ("two_bodies ipc", two), ("torus_drop penalty", penalty)):
+    for name, scene in (("torus_drop ipc", drop), ("two_bodies ipc", two), ("torus_drop penalty", penalty),
+                        ("creature_drop ipc", creature)):
         scene = dict(scene, steps=steps, steps_per_frame=steps, output=[])
         if "geometry" in scene:
             scene["geometry"] = dict(scene["geometry"])
