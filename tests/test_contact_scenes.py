@@ -279,12 +279,7 @@ def test_the_dropped_ball_comes_to_rest_and_its_energy_never_rises():
     def energy(s):
         q, v = s.q.reshape(-1), s.v.reshape(-1)
         e = system.energies(q, v)
-        V = np.asfortranarray(term._vertices(q))
-        cand = ipctk.Candidates()
-        cand.build(term.mesh, V, term.dhat)
-        col = ipctk.NormalCollisions()
-        col.use_area_weighting = True
-        col.build(cand, term.mesh, V, term.dhat)
+        V, col = term._collisions(q)  # the term's own collision set; its energy is evaluated here, not taken
         parts = [e["kinetic"], e["elastic"], e["coupling"], e["external"],
                  float(barrier(col, term.mesh, V)) if len(col) else 0.0]
         return sum(parts), 1e-12 * sum(abs(p) for p in parts), e["kinetic"], len(col)

@@ -386,10 +386,11 @@ class NewtonEuler(Integrator):
             a = float(system.max_step(start, x - start))
             if a < 1.0:
                 x, truncated = start + max(a, 0.0) * (x - start), True
-            if _valid_start(system, x) and _valid_start(system, start) and \
+            # the residuals compared only where the terms act at the predictor (none in free flight)
+            if _valid_start(system, x) and system.terms.value(x) > 0.0 and _valid_start(system, start) and \
                     np.linalg.norm(gradient(start)[0][fd]) < np.linalg.norm(gradient(x)[0][fd]):
                 x, truncated = start, True
-        fallback = not _valid_start(system, x)
+        fallback = not _valid_start(system, x)  # a repeat at the same x reuses the materials' evaluation
         if fallback:
             # the predictor q + dt v inverts points (energy +inf there): start from the previous
             # positions, which the last step left valid, the prescribed DOFs where they go
